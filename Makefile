@@ -1,0 +1,40 @@
+# Two entry points a fresh clone needs: `make demo` and `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: setup demo test test-all lint format typecheck bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/cadelac demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q
+
+test-all: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q -m ''
+
+lint: $(STAMP)
+	$(BIN)/ruff format --check cadelac cadelac_cli tests bench
+	$(BIN)/ruff check cadelac cadelac_cli tests bench
+	$(BIN)/mypy
+
+format: $(STAMP)
+	$(BIN)/ruff format cadelac cadelac_cli tests bench
+	$(BIN)/ruff check --fix cadelac cadelac_cli tests bench
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_collect.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
