@@ -13,6 +13,18 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit."),
+) -> None:
+    """Collect data, train, evaluate, compare and deploy CaDeLaC controllers."""
+    if version:
+        from cadelac import __version__
+
+        typer.echo(__version__)
+        raise typer.Exit()
+
+
 def _register() -> None:
     # Each command module exposes a function ``register(app)`` that adds its command.
     import importlib

@@ -35,7 +35,9 @@ def build_pinocchio_model(spec: RobotSpec) -> pin.Model:
     model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
     names = tuple(model.names[1:])
     if names != spec.joint_names:
-        raise ValueError(f"{spec.name}: URDF joints {names} do not match the spec {spec.joint_names}")
+        raise ValueError(
+            f"{spec.name}: URDF joints {names} do not match the spec {spec.joint_names}"
+        )
     return model
 
 

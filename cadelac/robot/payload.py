@@ -20,7 +20,9 @@ class Payload:
         if not np.isfinite(self.mass) or self.mass < 0.0:
             raise ConfigError(f"payload mass must be finite and >= 0 kg, got {self.mass}")
         if len(self.com) != 3 or not np.all(np.isfinite(self.com)):
-            raise ConfigError(f"payload centre of mass must be 3 finite numbers [m], got {self.com}")
+            raise ConfigError(
+                f"payload centre of mass must be 3 finite numbers [m], got {self.com}"
+            )
         object.__setattr__(self, "mass", float(self.mass))
         object.__setattr__(self, "com", tuple(float(c) for c in self.com))
 

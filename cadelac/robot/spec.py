@@ -51,7 +51,9 @@ class RobotSpec:
         n = len(self.joint_names)
         for attr in ("q_min", "q_max", "qd_max", "tau_max", "q0"):
             if len(getattr(self, attr)) != n:
-                raise ValueError(f"{self.name}: {attr} has {len(getattr(self, attr))} entries, expected {n}")
+                raise ValueError(
+                    f"{self.name}: {attr} has {len(getattr(self, attr))} entries, expected {n}"
+                )
         if np.any(np.asarray(self.q_min) >= np.asarray(self.q_max)):
             raise ValueError(f"{self.name}: q_min must be below q_max")
 

@@ -1,0 +1,94 @@
+"""The data-collection controller: LQR on the feedback-linearised nominal model.
+
+With the computed-torque change of input ``tau = H(q) v + n(q, qd)`` (``n = C qd + g``) the
+nominal arm becomes ``qdd = v``, so the tracking error ``x = [e_qd, e_q]`` (``e = q - q_ref``)
+obeys the double integrator ``ex'' = v - qdd_ref``. We discretise it exactly under
+zero-order hold at the control period ``dt``,
+
+.. math::
+    x_{k+1} = A x_k + B w_k,\\quad A = \\begin{bmatrix} I & 0 \\\\ dt I & I \\end{bmatrix},\\;
+    B = \\begin{bmatrix} dt I \\\\ dt^2/2 I \\end{bmatrix},\\; w = v - qdd_{ref}
+
+and solve the discrete algebraic Riccati equation once, ``R_LQR = 0.05 I_7`` weighting the
+virtual acceleration ``w`` [rad/s²]. The control law is
+``tau = H_d(q)(qdd_ref - K x) + n(q, qd)``, clamped to the torque limits. Because ``K`` is
+constant, one step costs one RNEA (a few µs) and the nominal closed loop has the same poles
+in every configuration.
+
+Deviation from the paper's table, measured (see tests/test_lqr.py and the closing note of
+the foundation issue): with ``Q_LQR = 100 I_14`` taken literally on ``[e_qd, e_q]`` the
+position pole sits at 1 rad/s and a payload drifts the wrist by 1–3 rad; in torque units the
+wrist gains come out below 3 N·m/rad and joint 7 spins freely under an offset payload. We
+keep ``100`` on the velocity error and weight the position error by ``100 / (0.1 s)² = 1e4``
+(the same weight on ``e_q / 0.1 s``), which puts the position pole near 10 rad/s. ``H_d``
+is the nominal inertia with its diagonal floored at ``inertia_floor`` [kg·m²]: the bare
+joint-7 inertia (≈0.007 kg·m²) turns payload torques of several N·m into large accelerations
+that a 50 Hz loop cannot reject; the floor raises its torque stiffness while keeping the
+zero-order-hold loop of the unloaded arm stable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import solve_discrete_are
+
+from cadelac.errors import ConfigError
+from cadelac.robot.nominal import NominalModel
+
+
+@dataclass(frozen=True)
+class LQRConfig:
+    """Weights of the data-collection LQR (paper: 100, 0.05)."""
+
+    velocity_weight: float = 100.0  # on e_qd [(rad/s)^-2]
+    position_weight: float = 1.0e4  # on e_q [rad^-2]
+    r_weight: float = 0.05  # on the virtual acceleration [(rad/s²)^-2]
+    inertia_floor: float = 0.01  # [kg·m²]
+
+    def __post_init__(self) -> None:
+        if not (self.velocity_weight > 0 and self.position_weight > 0 and self.r_weight > 0):
+            raise ConfigError("LQR weights must be > 0")
+        if self.inertia_floor < 0:
+            raise ConfigError("LQR inertia_floor must be >= 0 kg·m²")
+
+
+def lqr_gain(nq: int, dt: float, config: LQRConfig) -> np.ndarray:
+    """Constant gain ``K`` (nq, 2 nq) on ``x = [e_qd, e_q]`` of the discrete double integrator."""
+    eye = np.eye(nq)
+    A = np.block([[eye, np.zeros((nq, nq))], [dt * eye, eye]])
+    B = np.vstack([dt * eye, 0.5 * dt**2 * eye])
+    Q = np.diag([config.velocity_weight] * nq + [config.position_weight] * nq)
+    R = config.r_weight * eye
+    P = solve_discrete_are(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+class ComputedTorqueLQR:
+    """``tau = sat(H_d(q)(qdd_ref - K [qd - qd_ref, q - q_ref]) + C qd + g)``, nominal model."""
+
+    def __init__(self, nominal: NominalModel, dt: float, config: LQRConfig | None = None) -> None:
+        self.nominal = nominal
+        self.config = config or LQRConfig()
+        self.K = lqr_gain(nominal.nq, dt, self.config)
+        self.tau_limit = nominal.spec.tau_limit.copy()
+        self._model, self._data = nominal.model, nominal.data
+
+    def __call__(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        qdd_ref: np.ndarray,
+    ) -> np.ndarray:
+        x = np.concatenate([qd - qd_ref, q - q_ref])
+        v = qdd_ref - self.K @ x
+        # RNEA with qdd = v gives H v + C qd + g in one pass; the floor adds its share on top.
+        tau = pin.rnea(self._model, self._data, q, qd, v)
+        if self.config.inertia_floor > 0:
+            H_diag = np.diag(self.nominal.mass_matrix(q))
+            tau += np.maximum(self.config.inertia_floor - H_diag, 0.0) * v
+        return np.clip(tau, -self.tau_limit, self.tau_limit)

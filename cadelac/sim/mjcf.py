@@ -1,0 +1,120 @@
+"""MJCF of an arm generated from its Pinocchio model.
+
+Generating MuJoCo's model from the very same kinematic tree and inertias that the nominal
+model uses is what makes "nominal == simulator without payload" hold to round-off; the
+payload is a separate welded body whose mass and centre of mass are set at run time.
+Geometry is visual only (capsules, no contacts), so contacts never enter the dynamics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+PAYLOAD_BODY = "payload"
+EE_SITE = "ee"
+
+
+def _fmt(v: np.ndarray | list[float]) -> str:
+    return " ".join(f"{float(x):.17g}" for x in np.ravel(v))
+
+
+def _quat_wxyz(R: np.ndarray) -> np.ndarray:
+    q = pin.Quaternion(R)
+    return np.array([q.w, q.x, q.y, q.z])
+
+
+def _joint_axis(joint: pin.JointModel) -> np.ndarray:
+    short = joint.shortname()
+    axes = {"JointModelRX": (1, 0, 0), "JointModelRY": (0, 1, 0), "JointModelRZ": (0, 0, 1)}
+    if short in axes:
+        return np.array(axes[short], dtype=float)
+    if short == "JointModelRevoluteUnaligned":
+        return np.asarray(joint.axis, dtype=float)
+    raise ValueError(f"only revolute joints are supported, got {short}")
+
+
+def build_mjcf(
+    model: pin.Model,
+    ee_frame_id: int,
+    *,
+    timestep: float = 1e-3,
+    integrator: str = "Euler",
+    joint_damping: float = 0.0,
+    joint_frictionloss: float = 0.0,
+) -> str:
+    """MJCF text of ``model`` with a payload body at frame ``ee_frame_id``.
+
+    Args:
+        model: Pinocchio model, revolute joints in a single chain or tree.
+        ee_frame_id: the frame where the payload is welded.
+        timestep: physics step [s].
+        integrator: MuJoCo integrator name (``Euler``, ``RK4``, ``implicitfast``).
+        joint_damping: viscous damping per joint [N·m·s/rad] (an unmodelled effect; 0 = none).
+        joint_frictionloss: dry friction per joint [N·m] (an unmodelled effect; 0 = none).
+    """
+    children: dict[int, list[int]] = {i: [] for i in range(model.njoints)}
+    for j in range(1, model.njoints):
+        children[int(model.parents[j])].append(j)
+    ee = model.frames[ee_frame_id]
+
+    def body_xml(j: int, indent: str) -> str:
+        placement = model.jointPlacements[j]
+        inertia = model.inertias[j]
+        I = inertia.inertia
+        lines = [
+            f'{indent}<body name="{model.names[j]}_body" pos="{_fmt(placement.translation)}" '
+            f'quat="{_fmt(_quat_wxyz(placement.rotation))}">',
+            f'{indent}  <joint name="{model.names[j]}" type="hinge" '
+            f'axis="{_fmt(_joint_axis(model.joints[j]))}" '
+            f'damping="{joint_damping}" frictionloss="{joint_frictionloss}" limited="false"/>',
+            f'{indent}  <inertial pos="{_fmt(inertia.lever)}" mass="{inertia.mass:.17g}" '
+            f'fullinertia="{_fmt([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])}"/>',
+        ]
+        for c in children[j]:
+            tip = model.jointPlacements[c].translation
+            if np.linalg.norm(tip) > 1e-6:
+                lines.append(
+                    f'{indent}  <geom type="capsule" fromto="0 0 0 {_fmt(tip)}" size="0.04" '
+                    'contype="0" conaffinity="0" rgba="0.9 0.9 0.9 1"/>'
+                )
+        if int(ee.parentJoint) == j:
+            lines.append(
+                f'{indent}  <body name="{PAYLOAD_BODY}" pos="{_fmt(ee.placement.translation)}" '
+                f'quat="{_fmt(_quat_wxyz(ee.placement.rotation))}">'
+            )
+            # Zero mass until a payload is set; welded bodies may be massless in MuJoCo.
+            lines.append(f'{indent}    <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>')
+            lines.append(f'{indent}    <site name="{EE_SITE}" size="0.01"/>')
+            lines.append(
+                f'{indent}    <geom type="sphere" size="0.03" contype="0" conaffinity="0" '
+                'rgba="0.8 0.3 0.2 1"/>'
+            )
+            lines.append(f"{indent}  </body>")
+        for c in children[j]:
+            lines.append(body_xml(c, indent + "  "))
+        lines.append(f"{indent}</body>")
+        return "\n".join(lines)
+
+    roots = "\n".join(body_xml(c, "    ") for c in children[0])
+    actuators = "\n".join(
+        f'    <motor name="{model.names[j]}_motor" joint="{model.names[j]}" gear="1" '
+        'ctrllimited="false"/>'
+        for j in range(1, model.njoints)
+    )
+    g = model.gravity.linear
+    return f"""<mujoco model="{model.name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{timestep}" integrator="{integrator}" gravity="{_fmt(g)}">
+    <flag contact="disable"/>
+  </option>
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1"/>
+    <geom type="plane" size="2 2 0.1" contype="0" conaffinity="0" rgba="0.3 0.3 0.35 1"/>
+{roots}
+  </worldbody>
+  <actuator>
+{actuators}
+  </actuator>
+</mujoco>
+"""

@@ -1,0 +1,175 @@
+"""The simulated world: a torque-controlled arm in MuJoCo with a payload at the end-effector.
+
+Physics runs at ``physics_dt`` (1 kHz by default); :meth:`ArmSim.step` holds a torque for one
+control period (zero-order hold, 50 Hz by default). The payload (mass [kg], centre of mass
+[m] in the EE frame) can be changed at any time, e.g. for pick and drop events.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from cadelac.errors import ConfigError
+from cadelac.robot.nominal import NominalModel
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+from cadelac.robot.spec import RobotSpec
+from cadelac.sim.mjcf import EE_SITE, PAYLOAD_BODY, build_mjcf
+
+INTEGRATORS = ("Euler", "RK4", "implicitfast", "implicit")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator settings.
+
+    Attributes:
+        physics_dt: MuJoCo step [s].
+        control_dt: zero-order-hold period of :meth:`ArmSim.step` [s]; a multiple of physics_dt.
+        integrator: MuJoCo integrator.
+        q_noise_std: white measurement noise on q [rad] (0 = exact).
+        qd_noise_std: white measurement noise on qd [rad/s] (0 = exact).
+        joint_damping: unmodelled viscous joint damping [N·m·s/rad].
+        joint_frictionloss: unmodelled dry joint friction [N·m].
+    """
+
+    physics_dt: float = 1e-3
+    control_dt: float = 0.02
+    integrator: str = "Euler"
+    q_noise_std: float = 0.0
+    qd_noise_std: float = 0.0
+    joint_damping: float = 0.0
+    joint_frictionloss: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.physics_dt > 0 or not self.control_dt > 0:
+            raise ConfigError("physics_dt and control_dt must be > 0 s")
+        ratio = self.control_dt / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(
+                f"control_dt ({self.control_dt} s) must be a whole multiple of physics_dt "
+                f"({self.physics_dt} s)"
+            )
+        if self.integrator not in INTEGRATORS:
+            raise ConfigError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        for name in ("q_noise_std", "qd_noise_std", "joint_damping", "joint_frictionloss"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0")
+
+    @property
+    def substeps(self) -> int:
+        return round(self.control_dt / self.physics_dt)
+
+
+class Measurement(NamedTuple):
+    """What the controller sees: possibly noisy joint positions [rad] and velocities [rad/s]."""
+
+    q: np.ndarray
+    qd: np.ndarray
+
+
+class ArmSim:
+    """MuJoCo simulation of ``spec`` driven by joint torques.
+
+    The MJCF is generated from the same Pinocchio model as :class:`NominalModel`, so that with
+    no payload the two agree to round-off.
+    """
+
+    def __init__(
+        self,
+        spec: RobotSpec,
+        config: SimConfig | None = None,
+        *,
+        seed: int | None = None,
+        nominal: NominalModel | None = None,
+    ) -> None:
+        self.spec = spec
+        self.config = config or SimConfig()
+        nominal = nominal or NominalModel(spec)
+        xml = build_mjcf(
+            nominal.model,
+            nominal.ee_frame_id,
+            timestep=self.config.physics_dt,
+            integrator=self.config.integrator,
+            joint_damping=self.config.joint_damping,
+            joint_frictionloss=self.config.joint_frictionloss,
+        )
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        self._payload_id = self.model.body(PAYLOAD_BODY).id
+        self._ee_site = self.model.site(EE_SITE).id
+        # The compiler flags a massless body as "inertial frame == body frame" and would then
+        # ignore body_ipos; the payload's CoM moves, so clear that shortcut.
+        self.model.body_sameframe[self._payload_id] = 0
+        self.rng = np.random.default_rng(seed)
+        self.payload = NO_PAYLOAD
+        self.nq = spec.nq
+
+    # --- state ------------------------------------------------------------------------------
+    def reset(
+        self, q: np.ndarray, qd: np.ndarray | None = None, payload: Payload = NO_PAYLOAD
+    ) -> None:
+        """Put the arm at ``(q, qd)`` at time 0 with ``payload`` attached."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = q
+        self.data.qvel[:] = 0.0 if qd is None else qd
+        self.set_payload(payload)
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_payload(self, payload: Payload) -> None:
+        """Attach ``payload`` (a point mass) now; takes effect from the next physics step."""
+        pid = self._payload_id
+        self.model.body_mass[pid] = payload.mass
+        self.model.body_ipos[pid] = payload.com_array
+        self.model.body_inertia[pid] = 0.0
+        self.payload = payload
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def q(self) -> np.ndarray:
+        """True joint positions [rad]."""
+        return self.data.qpos.copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """True joint velocities [rad/s]."""
+        return self.data.qvel.copy()
+
+    def measure(self) -> Measurement:
+        """Joint state as a sensor reports it (with the configured white noise)."""
+        q, qd = self.q, self.qd
+        if self.config.q_noise_std > 0:
+            q = q + self.rng.normal(0.0, self.config.q_noise_std, self.nq)
+        if self.config.qd_noise_std > 0:
+            qd = qd + self.rng.normal(0.0, self.config.qd_noise_std, self.nq)
+        return Measurement(q, qd)
+
+    def ee_position(self) -> np.ndarray:
+        """True end-effector position [m] in the world frame."""
+        return self.data.site_xpos[self._ee_site].copy()
+
+    # --- stepping ---------------------------------------------------------------------------
+    def step(self, tau: np.ndarray, substeps: int | None = None) -> np.ndarray:
+        """Apply ``tau`` [N·m] with zero-order hold for one control period (or ``substeps``).
+
+        Returns the true joint acceleration [rad/s²] at the start of the period, i.e. the
+        forward dynamics at the current state under ``tau``.
+        """
+        n = self.config.substeps if substeps is None else substeps
+        self.data.ctrl[:] = tau
+        # mj_step computes the acceleration of the state it starts from, so the first
+        # sub-step's qacc is the acceleration at the sample time; no extra forward pass.
+        mujoco.mj_step(self.model, self.data)
+        qacc = self.data.qacc.copy()
+        if n > 1:
+            mujoco.mj_step(self.model, self.data, nstep=n - 1)
+        return qacc
+
+    def is_finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
