@@ -1,0 +1,197 @@
+"""Closed-loop rollouts of a :class:`~cadelac.evaluate.policy.Policy` in the simulator.
+
+Two execution modes:
+
+* ``direct`` — the policy's torque is applied with zero-order hold for the control period
+  (the paper's simulation study);
+* ``robot`` — the paper's hardware law: a 1 kHz inner loop applies
+  ``tau_cmd = tau_MPC + Kp (q_ref - q) + Kd (qd_ref - qd)`` with the policy's feed-forward
+  updated at 50 Hz (the simulator has no internal gravity compensation, so nothing is
+  subtracted here; see ``cadelac.deploy`` for the robot version).
+
+A rollout that leaves any physical bound (non-finite state, |qd| > 20 rad/s, a joint more
+than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples recorded
+until then; it stays in every average.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from cadelac.evaluate.policy import Policy
+from cadelac.evaluate.scenarios import EpisodeSpec
+from cadelac.io.dataset import EpisodeRecord
+from cadelac.robot.nominal import NominalModel
+from cadelac.robot.residual import residual_samples
+from cadelac.sim.world import ArmSim
+
+Mode = Literal["direct", "robot"]
+PAPER_KP = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)  # [N·m/rad]
+PAPER_KD = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)  # [N·m·s/rad]
+DIVERGED_SPEED = 20.0  # [rad/s]
+DIVERGED_LIMIT_EXCESS = 0.5  # [rad]
+
+
+@dataclass(frozen=True)
+class RolloutSettings:
+    mode: Mode = "direct"
+    horizon: int = 12
+    kp: tuple[float, ...] = PAPER_KP
+    kd: tuple[float, ...] = PAPER_KD
+
+
+@dataclass
+class RolloutResult:
+    record: EpisodeRecord
+    diverged: bool
+    total_ms: np.ndarray  # (T,)
+    model_ms: np.ndarray  # (T,)
+    fallbacks: int
+    statuses: dict[str, int]
+
+
+def rollout(
+    sim: ArmSim,
+    nominal: NominalModel,
+    policy: Policy,
+    episode: EpisodeSpec,
+    settings: RolloutSettings,
+) -> RolloutResult:
+    """Run ``episode`` with ``policy`` in ``sim`` and log it in the dataset format."""
+    dt = sim.config.control_dt
+    nq = sim.nq
+    T = round(episode.duration / dt)
+    N = settings.horizon
+    t = np.arange(T + N + 1) * dt
+    q_ref, qd_ref, qdd_ref = episode.reference.evaluate(t)
+    q_lo, q_hi = nominal.spec.q_lower, nominal.spec.q_upper
+    tau_max = nominal.spec.tau_limit
+
+    sim.reset(q_ref[0], qd_ref[0], episode.payload)
+    policy.set_true_payload(episode.payload)
+    policy.reset(q_ref[0], qd_ref[0])
+
+    q = np.zeros((T + 1, nq))
+    qd = np.zeros((T + 1, nq))
+    tau = np.zeros((T, nq))
+    tau_ff = np.zeros((T, nq))
+    qdd_true = np.zeros((T, nq))
+    tau_pred = np.zeros((T, nq))
+    ee_pos = np.zeros((T, 3))
+    mass = np.zeros(T)
+    total_ms = np.zeros(T)
+    model_ms = np.zeros(T)
+    fallbacks = 0
+    statuses: dict[str, int] = {}
+    tau_prev: np.ndarray | None = None
+    diverged = False
+    kp, kd = np.asarray(settings.kp), np.asarray(settings.kd)
+    substeps = sim.config.substeps
+    fine_t = np.arange(substeps) * sim.config.physics_dt
+
+    events = list(episode.events)
+    n_rec = T
+    for k in range(T + 1):
+        meas = sim.measure()
+        q[k], qd[k] = meas.q, meas.qd
+        if k > 0:
+            # The residual of sample k-1 is known now; predict it with the context the
+            # policy used at k-1 (before act() below updates it).
+            qdd_prev = (qd[k] - qd[k - 1]) / dt
+            tau_pred[k - 1] = policy.predicted_residual(q[k - 1], qd[k - 1], qdd_prev)
+        if k == T:
+            break
+        while events and events[0].time <= k * dt + 1e-12:
+            ev = events.pop(0)
+            sim.set_payload(ev.payload)
+            policy.set_true_payload(ev.payload)
+        mass[k] = sim.payload.mass
+        ee_pos[k] = sim.ee_position()
+        step = policy.act(
+            meas.q,
+            meas.qd,
+            q_ref[k : k + N + 1],
+            qd_ref[k : k + N + 1],
+            qdd_ref[k : k + N + 1],
+            tau_prev,
+        )
+        u = np.clip(np.nan_to_num(step.tau), -tau_max, tau_max)
+        tau_ff[k] = u
+        total_ms[k], model_ms[k] = step.total_ms, step.model_ms
+        fallbacks += bool(step.fallback)
+        statuses[step.status] = statuses.get(step.status, 0) + 1
+        if settings.mode == "direct":
+            qdd_true[k] = sim.step(u)
+            tau[k] = u
+        else:
+            # 1 kHz PD around the reference at the inner-loop times, MPC feed-forward held.
+            qr, qdr, _ = episode.reference.evaluate(k * dt + fine_t)
+            applied = np.zeros(nq)
+            for i in range(substeps):
+                cmd = u + kp * (qr[i] - sim.data.qpos) + kd * (qdr[i] - sim.data.qvel)
+                cmd = np.clip(cmd, -tau_max, tau_max)
+                acc = sim.step(cmd, substeps=1)
+                if i == 0:
+                    qdd_true[k] = acc
+                applied += cmd
+            tau[k] = applied / substeps
+        tau_prev = tau[k]
+        if (
+            not sim.is_finite()
+            or np.abs(sim.data.qvel).max() > DIVERGED_SPEED
+            or np.any(sim.data.qpos < q_lo - DIVERGED_LIMIT_EXCESS)
+            or np.any(sim.data.qpos > q_hi + DIVERGED_LIMIT_EXCESS)
+        ):
+            diverged = True
+            n_rec = k + 1
+            meas = sim.measure()
+            q[k + 1] = np.nan_to_num(meas.q)
+            qd[k + 1] = np.nan_to_num(meas.qd)
+            break
+
+    q, qd = q[: n_rec + 1], qd[: n_rec + 1]
+    res = residual_samples(nominal, q, qd, tau[:n_rec], dt)
+    ee_ref = nominal.ee_position_batch(q_ref[:n_rec])
+    extra = {
+        "tau_pred": tau_pred[:n_rec],
+        "tau_ff": tau_ff[:n_rec],
+        "ee_pos": ee_pos[:n_rec],
+        "ee_ref": ee_ref,
+        "payload_mass_t": mass[:n_rec],
+        "t_total_ms": total_ms[:n_rec],
+        "t_model_ms": model_ms[:n_rec],
+    }
+    ev_t = np.array([e.time for e in episode.events], dtype=float)
+    ev_m = np.array([e.payload.mass for e in episode.events], dtype=float)
+    record = EpisodeRecord(
+        env_id=episode.env_id,
+        traj_id=episode.traj_id,
+        payload_mass=episode.payload.mass,
+        payload_com=episode.payload.com_array,
+        seed=episode.seed,
+        q0=q_ref[0],
+        t=t[:n_rec],
+        q=q[:-1],
+        qd=qd[:-1],
+        qdd=res.qdd,
+        qdd_true=qdd_true[:n_rec],
+        tau=tau[:n_rec],
+        tau_nom=res.tau_nom,
+        tau_res=res.tau_res,
+        q_ref=q_ref[:n_rec],
+        qd_ref=qd_ref[:n_rec],
+        qdd_ref=qdd_ref[:n_rec],
+        extra_arrays=extra,
+        extra_attrs={
+            "diverged": diverged,
+            "mode": settings.mode,
+            "policy": policy.name,
+            "event_times": ev_t if ev_t.size else np.zeros(0),
+            "event_masses": ev_m if ev_m.size else np.zeros(0),
+            "fallbacks": fallbacks,
+        },
+    )
+    return RolloutResult(record, diverged, total_ms[:n_rec], model_ms[:n_rec], fallbacks, statuses)

@@ -1,0 +1,106 @@
+"""``cadelac eval``: a controller in closed loop with the simulator on a scenario."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
+from rich.table import Table
+
+from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
+from cadelac.evaluate.seeds import check_eval_seed
+from cadelac_cli.common import cli_errors, console
+
+
+def results_table(results: dict) -> Table:
+    agg = results["aggregate"]
+    joints = [f"q{i + 1}" for i in range(len(agg["position_rmse"]))]
+    table = Table(
+        title=f"{results['controller']} on {results['scenario']} ({results['mode']}), "
+        f"{agg['episodes']} episodes, {agg['diverged']} diverged"
+    )
+    table.add_column("metric", style="bold")
+    for j in joints:
+        table.add_column(j, justify="right")
+    table.add_row(escape("position RMSE [rad]"), *(f"{v:.4f}" for v in agg["position_rmse"]))
+    table.add_row(escape("velocity RMSE [rad/s]"), *(f"{v:.4f}" for v in agg["velocity_rmse"]))
+    table.add_row(escape("residual-torque RMSE [N·m]"), *(f"{v:.3f}" for v in agg["residual_rmse"]))
+    return table
+
+
+def timing_table(results: dict) -> Table:
+    t = results["timing_ms"]
+    table = Table(
+        title=escape("controller time [ms]") + f" (EE RMSE {results['aggregate']['ee_rmse']:.4f} m)"
+    )
+    for c in ("", "p50", "p99", "max", "deadline misses"):
+        table.add_column(c, justify="right")
+    for key in ("total", "model"):
+        s = t[key]
+        table.add_row(
+            key,
+            f"{s['p50']:.3f}",
+            f"{s['p99']:.3f}",
+            f"{s['max']:.3f}",
+            str(s.get("deadline_misses", 0)),
+        )
+    return table
+
+
+def eval_command(
+    controller: Annotated[str, typer.Option(help="nominal, ekf, cadelac, oracle, lqr.")],
+    run: Annotated[
+        Path | None, typer.Option("--run", help="Trained run directory (cadelac).")
+    ] = None,
+    scenario: Annotated[str, typer.Option(help="chirp, lemniscate, pick-place, swing.")] = "chirp",
+    envs: Annotated[int, typer.Option(help="Payload environments.")] = 30,
+    trajs: Annotated[int, typer.Option(help="Trajectories per environment.")] = 20,
+    seed: Annotated[int, typer.Option(help="Evaluation seed (must differ from the data's).")] = 1,
+    duration: Annotated[float | None, typer.Option(help="Seconds per episode.")] = None,
+    mode: Annotated[
+        str, typer.Option(help="direct (torque at 50 Hz) or robot (1 kHz PD).")
+    ] = "direct",
+    workers: Annotated[int, typer.Option(help="Parallel processes.")] = 1,
+    out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
+) -> None:
+    """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
+    with cli_errors():
+        cfg = EvalConfig(
+            controller=controller,
+            scenario=scenario,
+            run_dir=str(run) if run else None,
+            mode=mode,
+            scenario_config=ScenarioConfig(envs=envs, trajs=trajs, seed=seed, duration=duration),
+        )
+        check_eval_seed(cfg)
+        out_dir = out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}"
+        progress = Progress(
+            TextColumn(f"[bold]eval {controller}/{scenario}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("episodes"),
+            TimeElapsedColumn(),
+            console=console,
+        )
+        task = progress.add_task("eval", total=None)
+
+        def on_progress(done: int, total: int) -> None:
+            if not progress.live.is_started:
+                progress.start()
+            progress.update(task, completed=done, total=total)
+
+        try:
+            result = evaluate(cfg, out_dir, workers=workers, force=force, on_progress=on_progress)
+        finally:
+            progress.stop()
+        console.print(results_table(result.results))
+        console.print(timing_table(result.results))
+        console.print(f"results in [bold]{out_dir}[/]")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_command)
