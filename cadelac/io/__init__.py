@@ -1,0 +1,46 @@
+"""Files every command reads and writes: the HDF5 dataset schema and run directories."""
+
+from cadelac.io.dataset import (
+    ARRAY_DTYPE,
+    FORMAT,
+    KINDS,
+    REQUIRED_ARRAYS,
+    SCHEMA_VERSION,
+    TIME_DTYPE,
+    UNLOADED_ENV_ID,
+    Dataset,
+    DatasetAttrs,
+    DatasetBuilder,
+    EpisodeArrays,
+    EpisodeRecord,
+    dataset_fingerprint,
+    episode_name,
+    open_dataset,
+    split_envs,
+    validate_dataset,
+    write_log,
+)
+from cadelac.io.rundir import RunDir, diff_configs
+
+__all__ = [
+    "ARRAY_DTYPE",
+    "FORMAT",
+    "KINDS",
+    "REQUIRED_ARRAYS",
+    "SCHEMA_VERSION",
+    "TIME_DTYPE",
+    "UNLOADED_ENV_ID",
+    "Dataset",
+    "DatasetAttrs",
+    "DatasetBuilder",
+    "EpisodeArrays",
+    "EpisodeRecord",
+    "RunDir",
+    "dataset_fingerprint",
+    "diff_configs",
+    "episode_name",
+    "open_dataset",
+    "split_envs",
+    "validate_dataset",
+    "write_log",
+]
