@@ -1,0 +1,506 @@
+"""Self-describing run directories: resolved config, versions, checkpoints, metrics.
+
+Layout::
+
+    <run>/config.yaml            resolved config (yaml.safe_dump; read with yaml.safe_load)
+    <run>/meta.json              versions, platform, seed, time, command line, extras
+    <run>/metrics.csv            one row per call to append_metrics (header on first write)
+    <run>/checkpoints/epoch_0012.pt
+    <run>/checkpoints/last.pt -> epoch_0012.pt   symlink (a copy where links are unsupported)
+    <run>/checkpoints/best.pt -> epoch_0007.pt
+    <run>/<name>.json            anything written with write_json (eval results, ...)
+
+A directory that exists and is not empty is never reused unless the caller resumes it, so a
+finished run cannot be overwritten by accident. Every file is written under a temporary name
+and renamed into place, so a crash never leaves a half-written file.
+
+Checkpoints are loaded with ``torch.load(..., weights_only=True)``: a checkpoint state may hold
+only tensors, ``torch.dtype``/``torch.Size``/``torch.device`` and plain containers (dict, list,
+tuple) of str, int, float, bool and None. Module/optimizer ``state_dict()`` outputs qualify;
+numpy arrays and custom objects do not (convert them with ``torch.as_tensor`` / ``.tolist()``).
+:meth:`RunDir.save_checkpoint` checks this before writing so a bad state fails at save time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import pickle
+import platform
+import shutil
+import sys
+from collections import OrderedDict
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+import yaml
+
+from cadelac import __version__
+from cadelac.errors import ConfigError, RunDirError
+
+if TYPE_CHECKING:
+    import torch  # imported lazily below: `collect` and `eval` should not pay torch's import
+
+CONFIG_FILE = "config.yaml"
+META_FILE = "meta.json"
+METRICS_FILE = "metrics.csv"
+CHECKPOINT_DIR = "checkpoints"
+DEFAULT_KEEP_LAST = 3
+"""Epoch checkpoints kept besides the best one."""
+
+# Distribution names whose versions meta.json records (read from metadata: no imports).
+_VERSIONED_PACKAGES: tuple[str, ...] = (
+    "torch",
+    "numpy",
+    "mujoco",
+    "pin",
+    "casadi",
+    "h5py",
+    "scipy",
+)
+
+
+# --------------------------------------------------------------------------- atomic files
+
+
+def _fsync_dir(path: Path) -> None:
+    # Makes a rename durable; not every platform can open a directory.
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+@contextlib.contextmanager
+def _atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary sibling of ``path`` to write; on success rename it onto ``path``."""
+    tmp = _tmp_name(path)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    with _atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _plain(value: Any, where: str = "config") -> Any:
+    """``value`` as YAML/JSON-safe builtins (tuples -> lists, numpy scalars -> Python)."""
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ConfigError(f"{where}: keys must be strings, got {k!r}")
+            out[k] = _plain(v, f"{where}.{k}")
+        return out
+    if isinstance(value, list | tuple):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    raise ConfigError(f"{where}: cannot store a {type(value).__name__} in a run directory")
+
+
+def diff_configs(stored: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """Dotted keys whose values differ between two configs (empty when they agree).
+
+    Meant for ``--resume``: the caller compares :meth:`RunDir.stored_config` with the new
+    config and decides which differences are acceptable.
+    """
+
+    def walk(a: Any, b: Any, prefix: str) -> list[str]:
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            keys: list[str] = []
+            for k in sorted(set(a) | set(b)):
+                sub = f"{prefix}.{k}" if prefix else str(k)
+                keys.extend([sub] if k not in a or k not in b else walk(a[k], b[k], sub))
+            return keys
+        return [] if a == b else [prefix or "<root>"]
+
+    return walk(_plain(dict(stored)), _plain(dict(new)), "")
+
+
+def _package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for name in _VERSIONED_PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _check_weights_only(value: Any, where: str) -> None:
+    """Raise RunDirError unless ``torch.load(weights_only=True)`` can read ``value`` back."""
+    import torch
+
+    # Exact builtin types: numpy scalars subclass float/int but pickle as numpy objects.
+    if type(value) in (str, int, float, bool, type(None)):
+        return
+    if isinstance(value, torch.Tensor | torch.dtype | torch.device):
+        return
+    # Exact types: subclasses (namedtuples, defaultdict) are classes the safe unpickler refuses.
+    if type(value) in (dict, OrderedDict):
+        for k, v in value.items():
+            if not isinstance(k, str | int):
+                raise RunDirError(f"checkpoint {where} has a key of type {type(k).__name__}")
+            _check_weights_only(v, f"{where}[{k!r}]")
+        return
+    if type(value) in (list, tuple, torch.Size):
+        for i, v in enumerate(value):
+            _check_weights_only(v, f"{where}[{i}]")
+        return
+    raise RunDirError(
+        f"checkpoint {where} is a {type(value).__module__}.{type(value).__name__}; checkpoints "
+        "hold only tensors and plain containers (loaded with weights_only=True): convert it "
+        "with torch.as_tensor(...) or .tolist()"
+    )
+
+
+# --------------------------------------------------------------------------- the run dir
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """A run directory; build it with :meth:`create` or :meth:`open`, not directly.
+
+    Attributes:
+        path: the directory.
+        keep_last: epoch checkpoints kept by :meth:`save_checkpoint` (the best is always kept).
+    """
+
+    path: Path
+    keep_last: int = DEFAULT_KEEP_LAST
+
+    def __post_init__(self) -> None:
+        if self.keep_last < 1:
+            raise ConfigError(f"keep_last must be >= 1, got {self.keep_last}")
+        object.__setattr__(self, "path", Path(self.path))
+
+    # -- construction
+    @classmethod
+    def create(
+        cls,
+        path: str | os.PathLike[str],
+        config: Mapping[str, Any],
+        *,
+        resume: bool = False,
+        seed: int,
+        extra: Mapping[str, Any] | None = None,
+        keep_last: int = DEFAULT_KEEP_LAST,
+    ) -> RunDir:
+        """Create a fresh run directory, or reopen one to resume.
+
+        A fresh run writes ``config.yaml`` (the resolved ``config``) and ``meta.json``
+        (versions, platform, ``seed``, time, command line and ``extra``, e.g. the dataset
+        fingerprint). With ``resume`` the directory must already be a run directory; its
+        files are kept, ``meta.json`` gains an entry under ``"resumed"``, and the stored
+        config is left for the caller to compare (:meth:`stored_config`, :func:`diff_configs`).
+
+        Raises:
+            RunDirError: the directory exists and is not empty without ``resume``; with
+                ``resume``, it is missing or not a run directory.
+        """
+        p = Path(path)
+        if resume:
+            run = cls.open(p, keep_last=keep_last)
+            meta = run.meta()
+            meta.setdefault("resumed", []).append(
+                {"created": _now_iso(), "command": list(sys.argv), "seed": int(seed)}
+                | ({"extra": _plain(dict(extra), "extra")} if extra else {})
+            )
+            run.write_json(META_FILE, meta)
+            return run
+        if p.exists() and (not p.is_dir() or any(p.iterdir())):
+            raise RunDirError(
+                f"run directory {p} already exists and is not empty; pass --resume to continue "
+                "that run or choose another output path"
+            )
+        plain_config = _plain(dict(config))
+        meta = {
+            "cadelac_version": __version__,
+            "python": platform.python_version(),
+            "packages": _package_versions(),
+            "platform": platform.platform(),
+            "hostname": platform.node(),
+            "seed": int(seed),
+            "created": _now_iso(),
+            "command": list(sys.argv),
+            "extra": _plain(dict(extra or {}), "extra"),
+        }
+        p.mkdir(parents=True, exist_ok=True)
+        (p / CHECKPOINT_DIR).mkdir(exist_ok=True)
+        # meta.json last: its presence is what marks a complete run directory.
+        _write_text_atomic(p / CONFIG_FILE, yaml.safe_dump(plain_config, sort_keys=False))
+        run = cls(p, keep_last)
+        run.write_json(META_FILE, meta)
+        return run
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str], *, keep_last: int = DEFAULT_KEEP_LAST) -> RunDir:
+        """Open an existing run directory (for ``eval``, ``deploy``, resumed training).
+
+        Raises:
+            RunDirError: ``path`` is missing or lacks ``config.yaml`` / ``meta.json``.
+        """
+        p = Path(path)
+        if not p.is_dir():
+            raise RunDirError(f"run directory {p} does not exist; create one with `cadelac train`")
+        missing = [n for n in (CONFIG_FILE, META_FILE) if not (p / n).is_file()]
+        if missing:
+            raise RunDirError(
+                f"{p} is not a cadelac run directory (missing {', '.join(missing)}); "
+                "point to a directory made by `cadelac train`"
+            )
+        return cls(p, keep_last)
+
+    # -- paths
+    @property
+    def config_path(self) -> Path:
+        return self.path / CONFIG_FILE
+
+    @property
+    def meta_path(self) -> Path:
+        return self.path / META_FILE
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS_FILE
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.path / CHECKPOINT_DIR
+
+    # -- config and metadata
+    def stored_config(self) -> dict[str, Any]:
+        """The config saved at creation (``yaml.safe_load``)."""
+        try:
+            loaded = yaml.safe_load(self.config_path.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError) as e:
+            raise RunDirError(f"{self.config_path}: unreadable config ({e})") from e
+        if loaded is None:
+            return {}
+        if not isinstance(loaded, dict):
+            raise RunDirError(f"{self.config_path}: expected a mapping, got {type(loaded)}")
+        return loaded
+
+    def meta(self) -> dict[str, Any]:
+        """The contents of ``meta.json``."""
+        meta = self.read_json(META_FILE)
+        if not isinstance(meta, dict):
+            raise RunDirError(f"{self.meta_path}: expected a JSON object")
+        return meta
+
+    # -- JSON files
+    def _member(self, name: str) -> Path:
+        p = (self.path / name).resolve()
+        if not p.is_relative_to(self.path.resolve()) or p == self.path.resolve():
+            raise RunDirError(f"{name!r} is not a file name inside the run directory {self.path}")
+        return p
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        """Write ``obj`` as JSON to ``<run>/<name>`` atomically; return the path."""
+        p = self._member(name)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            text = json.dumps(_plain(obj, name), indent=2, allow_nan=True)
+        except ConfigError as e:
+            raise RunDirError(str(e)) from e
+        _write_text_atomic(p, text + "\n")
+        return p
+
+    def read_json(self, name: str) -> Any:
+        """Read ``<run>/<name>`` as JSON."""
+        p = self._member(name)
+        try:
+            return json.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError as e:
+            raise RunDirError(f"{p} does not exist") from e
+        except (OSError, ValueError) as e:
+            raise RunDirError(f"{p}: unreadable JSON ({e})") from e
+
+    # -- metrics
+    def append_metrics(self, row: Mapping[str, Any]) -> None:
+        """Append one row to ``metrics.csv``; the first row's keys become the header.
+
+        Later rows may omit columns (left empty) but not add new ones. Each call opens,
+        writes and closes the file, so every row is on disk as soon as it returns.
+        """
+        if not row:
+            raise RunDirError("append_metrics: empty row")
+        header = self._metrics_header()
+        values = {k: _plain(v, f"metrics.{k}") for k, v in row.items()}
+        if header is None:
+            header = list(values)
+            new_file = True
+        else:
+            new_file = False
+            unknown = [k for k in values if k not in header]
+            if unknown:
+                raise RunDirError(
+                    f"{self.metrics_path}: columns {unknown} are not in the header {header}"
+                )
+        with open(self.metrics_path, "a", newline="", encoding="utf-8") as fh:
+            writer = csv.DictWriter(fh, fieldnames=header)
+            if new_file:
+                writer.writeheader()
+            writer.writerow(values)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def _metrics_header(self) -> list[str] | None:
+        if not self.metrics_path.is_file() or self.metrics_path.stat().st_size == 0:
+            return None
+        with open(self.metrics_path, newline="", encoding="utf-8") as fh:
+            return next(csv.reader(fh), None)
+
+    def read_metrics(self) -> list[dict[str, str]]:
+        """All rows of ``metrics.csv`` as strings (empty list when none was written)."""
+        if not self.metrics_path.is_file():
+            return []
+        with open(self.metrics_path, newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+
+    # -- checkpoints
+    def epoch_checkpoint_path(self, epoch: int) -> Path:
+        return self.checkpoint_dir / f"epoch_{epoch:04d}.pt"
+
+    def checkpoint_epochs(self) -> list[int]:
+        """Epochs with a checkpoint file, ascending."""
+        if not self.checkpoint_dir.is_dir():
+            return []
+        out = []
+        for p in self.checkpoint_dir.glob("epoch_*.pt"):
+            with contextlib.suppress(ValueError):
+                out.append(int(p.stem.removeprefix("epoch_")))
+        return sorted(out)
+
+    def save_checkpoint(self, state: Mapping[str, Any], epoch: int, *, best: bool) -> Path:
+        """Save ``state`` as ``checkpoints/epoch_XXXX.pt`` and point ``last.pt`` at it.
+
+        With ``best`` ``best.pt`` points at it too. Epoch files beyond the newest
+        :attr:`keep_last` are deleted, except the one ``best.pt`` links to. ``state`` must
+        hold only tensors and plain containers (see the module docstring).
+
+        Raises:
+            RunDirError: ``state`` holds objects a ``weights_only`` load would refuse.
+        """
+        if epoch < 0:
+            raise RunDirError(f"epoch must be >= 0, got {epoch}")
+        _check_weights_only(dict(state), "state")
+        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        target = self.epoch_checkpoint_path(epoch)
+        import torch
+
+        with _atomic_path(target) as tmp:
+            torch.save(dict(state), tmp)
+        self._point("last.pt", target)
+        if best:
+            self._point("best.pt", target)
+        self._prune()
+        return target
+
+    def _point(self, alias: str, target: Path) -> None:
+        """Atomically make ``checkpoints/<alias>`` refer to ``target``."""
+        link = self.checkpoint_dir / alias
+        tmp = _tmp_name(link)
+        tmp.unlink(missing_ok=True)
+        try:
+            os.symlink(target.name, tmp)  # relative: the run dir stays movable
+        except (OSError, NotImplementedError):
+            # No symlinks here (some Windows and network file systems): copy instead.
+            shutil.copyfile(target, tmp)
+        os.replace(tmp, link)
+        _fsync_dir(self.checkpoint_dir)
+
+    def _best_target(self) -> Path | None:
+        link = self.checkpoint_dir / "best.pt"
+        if link.is_symlink():
+            return self.checkpoint_dir / os.readlink(link)
+        return None  # a copy (or absent): no epoch file depends on it
+
+    def _prune(self) -> None:
+        best = self._best_target()
+        keep = {self.epoch_checkpoint_path(e) for e in self.checkpoint_epochs()[-self.keep_last :]}
+        last = self.checkpoint_dir / "last.pt"
+        if last.is_symlink():
+            keep.add(self.checkpoint_dir / os.readlink(last))
+        for e in self.checkpoint_epochs():
+            p = self.epoch_checkpoint_path(e)
+            if p not in keep and p != best:
+                p.unlink(missing_ok=True)
+
+    def checkpoint_path(self, which: Literal["last", "best"] | str | os.PathLike[str]) -> Path:
+        """Resolve ``"last"``, ``"best"``, a file name in ``checkpoints/`` or a path."""
+        if which in ("last", "best"):
+            p = self.checkpoint_dir / f"{which}.pt"
+            if not p.exists():
+                raise RunDirError(
+                    f"no '{which}' checkpoint in {self.checkpoint_dir}; has training saved one?"
+                )
+            return p
+        p = Path(which)
+        if not p.is_absolute() and not p.exists():
+            p = self.checkpoint_dir / p
+        if not p.is_file():
+            raise RunDirError(f"checkpoint {which} not found (looked in {self.checkpoint_dir})")
+        return p
+
+    def load_checkpoint(
+        self,
+        which: Literal["last", "best"] | str | os.PathLike[str] = "last",
+        *,
+        map_location: str | torch.device = "cpu",
+    ) -> dict[str, Any]:
+        """Load a checkpoint with ``torch.load(..., weights_only=True)``.
+
+        Raises:
+            RunDirError: missing, truncated or corrupt file, or one holding objects other
+                than tensors and plain containers.
+        """
+        import torch
+
+        p = self.checkpoint_path(which)
+        try:
+            state = torch.load(p, map_location=map_location, weights_only=True)
+        except pickle.UnpicklingError as e:
+            raise RunDirError(
+                f"checkpoint {p} holds objects other than tensors and plain containers, which "
+                f"a weights_only load refuses (was it written by RunDir.save_checkpoint?): {e}"
+            ) from e
+        except (RuntimeError, EOFError, OSError, ValueError) as e:
+            raise RunDirError(f"checkpoint {p} is truncated or corrupt ({e})") from e
+        if not isinstance(state, dict):
+            raise RunDirError(f"checkpoint {p} holds a {type(state).__name__}, expected a dict")
+        return state
