@@ -7,6 +7,7 @@ schedule). Scenarios are pluggable: :func:`register_scenario` adds one by name a
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -94,13 +95,19 @@ def available_scenarios() -> list[str]:
 
 
 def make_episodes(name: str, spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
+    """The episodes of scenario ``name`` (cached: IK-based references take a while)."""
+    return list(_make_episodes(name, spec, config))
+
+
+@functools.lru_cache(maxsize=16)
+def _make_episodes(name: str, spec: RobotSpec, config: ScenarioConfig) -> tuple[EpisodeSpec, ...]:
     try:
         factory = _SCENARIOS[name]
     except KeyError:
         raise ConfigError(
             f"unknown scenario {name!r}; available: {', '.join(available_scenarios())}"
         ) from None
-    return factory(spec, config)
+    return tuple(factory(spec, config))
 
 
 @register_scenario("chirp")
@@ -121,3 +128,96 @@ def chirp(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
             ref = sample_excitation(spec, np.random.default_rng(seed), exc)
             out.append(EpisodeSpec(env, traj, seed, ref, duration, payload))
     return out
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x**3 * (10 - 15 * x + 6 * x**2)
+
+
+LEMNISCATE_FREQ = 0.7  # f_I [Hz]
+LEMNISCATE_A1 = 0.40  # [m]
+LEMNISCATE_A2 = 0.15  # [m]
+LEMNISCATE_RAMP = 1.0  # amplitude ramp-in from rest [s]
+LEMNISCATE_COM = (0.0, 0.0, 0.05)  # weight in its holder, below the flange [m, EE frame]
+
+
+@register_scenario("lemniscate")
+def lemniscate(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
+    """High-speed figure eight of the end-effector (paper eq. 9) in the robot's y-z plane.
+
+    ``p(t) = p_0 + r(t) [0, a_1 sin(ωt) cos(ωt), a_2 sin(ωt)]``, ``ω = 2π f_I``, with the
+    amplitude ``r`` ramped from 0 to 1 over the first second so the arm starts at rest;
+    joint references by damped-least-squares IK at 100 Hz with the orientation held, and
+    velocities/accelerations from a clamped cubic spline through them.
+    """
+    from cadelac.robot.nominal import NominalModel
+    from cadelac.trajectories.ik import solve_ik_path
+    from cadelac.trajectories.sampled import SplineReference
+
+    duration = config.duration or 3.0 / LEMNISCATE_FREQ + LEMNISCATE_RAMP
+    nominal = NominalModel(spec)
+    q0 = spec.q_home.copy()
+    pose0 = nominal.ee_pose(q0)
+    t = np.arange(0.0, duration + 0.5 + 1e-9, 0.01)
+    w = 2.0 * np.pi * LEMNISCATE_FREQ
+    r = _smoothstep(t / LEMNISCATE_RAMP)
+    path = np.tile(pose0.position, (t.size, 1))
+    path[:, 1] += r * LEMNISCATE_A1 * np.sin(w * t) * np.cos(w * t)
+    path[:, 2] += r * LEMNISCATE_A2 * np.sin(w * t)
+    q_path = solve_ik_path(nominal, path, pose0.rotation, q0)
+    ref = SplineReference(t, q_path)
+    episodes = []
+    for i, mass in enumerate(config.masses):
+        payload = Payload(float(mass), LEMNISCATE_COM)
+        episodes.append(
+            EpisodeSpec(i + 1, 0, config.seed, ref, duration, payload, info={"mass": mass})
+        )
+    return episodes
+
+
+PICK_PLACE_COM = (0.0, 0.0, 0.15)  # weight hanging in a strap below the gripper [m, EE frame]
+# EE offsets of the pick (P) and place (D) poses from the home pose [m].
+_PICK_PLACE_POINTS = {
+    "P1": (0.10, -0.30, -0.25),
+    "D1": (0.10, 0.30, -0.25),
+    "P2": (-0.05, 0.35, -0.20),
+    "D2": (0.05, -0.35, -0.20),
+}
+
+
+@register_scenario("pick-place")
+def pick_place(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
+    """Two pick-and-place phases in 26 s; the payload changes four times.
+
+    Timeline [s]: 0–3.5 move home→P1; 3.5–6.5 wait at P1, 3 kg picked at 5.0; 6.5–10 fast
+    move P1→D1; 10–13 wait, dropped at 11.5; 13–16.5 move D1→P2; 16.5–19.5 wait, 2 kg picked
+    at 18.0; 19.5–23 move P2→D2; 23–26 wait, dropped at 24.5. Moves are minimum-jerk in joint
+    space between IK solutions of the poses (orientation held): 14 s of motion, 12 s of waits.
+    """
+    from cadelac.robot.nominal import NominalModel
+    from cadelac.trajectories.ik import solve_ik
+    from cadelac.trajectories.sampled import MinJerkSegments
+
+    nominal = NominalModel(spec)
+    q0 = spec.q_home.copy()
+    pose0 = nominal.ee_pose(q0)
+    qs = {
+        k: solve_ik(nominal, pose0.position + np.asarray(v), pose0.rotation, q0)
+        for k, v in _PICK_PLACE_POINTS.items()
+    }
+    segments = [
+        (0.0, 3.5, q0, qs["P1"]),
+        (6.5, 10.0, qs["P1"], qs["D1"]),
+        (13.0, 16.5, qs["D1"], qs["P2"]),
+        (19.5, 23.0, qs["P2"], qs["D2"]),
+    ]
+    ref = MinJerkSegments(segments)
+    events = (
+        PayloadEvent(5.0, Payload(3.0, PICK_PLACE_COM)),
+        PayloadEvent(11.5, NO_PAYLOAD),
+        PayloadEvent(18.0, Payload(2.0, PICK_PLACE_COM)),
+        PayloadEvent(24.5, NO_PAYLOAD),
+    )
+    duration = config.duration or 26.0
+    return [EpisodeSpec(1, 0, config.seed, ref, duration, NO_PAYLOAD, events)]
