@@ -9,8 +9,8 @@ dtypes and units are specified in ``docs/dataset_format.md``.
 
 The layout is columnar (like LeRobot's frames + episode index) rather than one HDF5 group
 per episode: the 1.01 M-sample dataset has 2020 episodes, and 22 k small HDF5 objects made
-validation, loading and merging take 5-10 s each; columns make them take milliseconds to
-well under a second.
+validation, loading and merging take 5-10 s each; with columns they take 0.02 s, ~1 s and
+~2 s.
 
 Collected datasets are written through :class:`DatasetBuilder`, one shard file per
 environment in ``<final>.partial/``, so an interrupted collection never leaves a half-written
@@ -96,7 +96,7 @@ EPISODE_COLUMNS: tuple[str, ...] = (
 TIME_DTYPE = np.float64
 """On-disk dtype of ``t``: float32 would lose sub-millisecond resolution on long logs."""
 ARRAY_DTYPE = np.float32
-"""On-disk dtype of every other array: halves the file (1.01 M samples: 280 MB, not 570 MB)."""
+"""On-disk dtype of every other array: halves the file (1.01 M samples: ~290 MB, not ~570 MB)."""
 
 UNLOADED_ENV_ID = 0
 """By convention env 0 carries no payload; :func:`split_envs` always puts it in train."""
@@ -181,9 +181,12 @@ class DatasetAttrs:
         if not isinstance(self.config, Mapping):
             raise DatasetError(f"attribute 'config' must be a mapping, got {type(self.config)}")
         try:
-            json.dumps(self.config, sort_keys=True, allow_nan=False)
+            # A JSON round trip copies the config and normalises it (tuples -> lists) so that
+            # it compares equal to what a reader gets back.
+            config = json.loads(json.dumps(self.config, sort_keys=True, allow_nan=False))
         except (TypeError, ValueError) as e:
             raise DatasetError(f"attribute 'config' is not JSON-serialisable: {e}") from e
+        object.__setattr__(self, "config", config)
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "joint_names", names)
         object.__setattr__(self, "seed", int(self.seed))
@@ -707,6 +710,9 @@ def _inspect(f: h5py.File, path: Path, *, require_split: bool = True) -> _Index:
                 f"{where}: episode column '{key}' has shape {table[key].shape}, expected {shape} "
                 f"(E = {E} episodes, nq = len(joint_names) = {nq})"
             )
+    for key in ("name", "extra_attrs"):
+        if h5py.check_string_dtype(table[key].dtype) is None:
+            raise DatasetError(f"{where}: episode column '{key}' must hold strings")
     columns = {k: table[k][()] for k in shapes if k not in ("name", "extra_attrs")}
     names = tuple(str(n) for n in table["name"].asstr()[()])
     columns["extra_attrs"] = table["extra_attrs"].asstr()[()]
@@ -772,6 +778,13 @@ def validate_dataset(path: str | os.PathLike[str]) -> DatasetAttrs:
     Raises:
         DatasetError: naming the file and the offending field.
     """
+    p = _precheck(path)
+    with _h5_errors(p), h5py.File(p, "r") as f:
+        return _inspect(f, p).attrs
+
+
+def _precheck(path: str | os.PathLike[str]) -> Path:
+    """The checks that come before HDF5 can open the file at all."""
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"{p}: no such dataset file")
@@ -779,8 +792,7 @@ def validate_dataset(path: str | os.PathLike[str]) -> DatasetAttrs:
         raise DatasetError(f"{p}: not a file")
     if not h5py.is_hdf5(p):
         raise DatasetError(f"{p}: not an HDF5 file")
-    with _h5_errors(p), h5py.File(p, "r") as f:
-        return _inspect(f, p).attrs
+    return p
 
 
 # --------------------------------------------------------------------------- reading
@@ -838,8 +850,7 @@ class Dataset:
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-        validate_dataset(self.path)  # friendly errors for missing/foreign/non-HDF5 files
+        self.path = _precheck(path)
         with _h5_errors(self.path):
             self._file = h5py.File(self.path, "r")
             try:
@@ -927,9 +938,11 @@ class Dataset:
             arrays = {k: data[k][a:b] for k in self._index.arrays}
         t = arrays.pop("t").astype(np.float64, copy=False)
         required = {k: arrays.pop(k).astype(dtype, copy=False) for k in REQUIRED_ARRAYS}
-        extra_attrs = {
-            k: _restore_attr(v) for k, v in json.loads(str(cols["extra_attrs"][i])).items()
-        }
+        try:
+            stored = json.loads(str(cols["extra_attrs"][i]))
+        except ValueError as e:
+            raise DatasetError(f"{self.path}: episode '{name}': extra_attrs is not JSON") from e
+        extra_attrs = {k: _restore_attr(v) for k, v in dict(stored).items()}
         try:
             return EpisodeRecord(
                 env_id=int(cols["env_id"][i]),
@@ -1010,8 +1023,8 @@ def dataset_fingerprint(path: str | os.PathLike[str]) -> str:
 
     Covers the file attributes (except ``created`` and ``cadelac_version``, so re-collecting
     identical data gives the same digest), the episode table, the split and every array's
-    name, shape, dtype and bytes. Hashing all bytes costs well under a second for the full
-    280 MB dataset and, unlike a sample of rows, catches any edit.
+    name, shape, dtype and bytes. Hashing all bytes costs 0.3-0.7 s for the full
+    290 MB dataset and, unlike a sample of rows, catches any edit.
     """
     p = Path(path)
     validate_dataset(p)
