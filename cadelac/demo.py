@@ -1,0 +1,92 @@
+"""``demo``: the whole pipeline end to end on small defaults (collect → train → eval → compare).
+
+Stages that need a component this installation lacks (e.g. no trained-model support yet)
+are reported as skipped, never faked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cadelac.collect import CollectConfig, collect
+from cadelac.compare import compare
+from cadelac.evaluate import EvalConfig, ScenarioConfig, available_policies, evaluate
+
+DEMO_CONTROLLERS = ("nominal", "ekf", "cadelac", "oracle")
+DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
+
+
+@dataclass
+class DemoReport:
+    out: Path
+    dataset: Path
+    run_dir: Path | None
+    eval_dirs: list[Path] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    report: Path | None = None
+
+
+def run_demo(
+    out: Path,
+    *,
+    envs: int = 12,
+    trajs: int = 5,
+    workers: int | None = None,
+    eval_envs: int = 2,
+    eval_trajs: int = 1,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> DemoReport:
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = out / "dataset.h5"
+    rep = DemoReport(out=out, dataset=dataset, run_dir=None)
+    if not dataset.exists() or force:
+        log(f"[1/4] collect {envs} payload environments × {trajs} trajectories → {dataset}")
+        s = collect(
+            CollectConfig(envs=envs, trajs=trajs, seed=0), dataset, workers=workers, force=True
+        )
+        log(f"      {s.samples:,} samples in {s.seconds:.1f} s")
+    else:
+        log(f"[1/4] reusing {dataset}")
+
+    run_dir = out / "run"
+    try:
+        from cadelac.train import train_from_cli  # type: ignore[attr-defined]
+    except ImportError:
+        rep.skipped.append("train (training module not available)")
+        log("[2/4] train: skipped, training is not available in this installation")
+    else:
+        log(f"[2/4] train the quick preset → {run_dir}")
+        train_from_cli(data=dataset, run=run_dir, preset="quick", resume=run_dir.exists())
+        rep.run_dir = run_dir
+
+    controllers = [c for c in DEMO_CONTROLLERS if c in available_policies()]
+    if rep.run_dir is None and "cadelac" in controllers:
+        controllers.remove("cadelac")
+    if not controllers:
+        controllers = ["lqr"]
+    for c in DEMO_CONTROLLERS:
+        if c not in controllers:
+            rep.skipped.append(f"eval {c} (not available)")
+    log(f"[3/4] evaluate {', '.join(controllers)} on {', '.join(DEMO_SCENARIOS)}")
+    for scn in DEMO_SCENARIOS:
+        for c in controllers:
+            d = out / "eval" / f"{c}_{scn}"
+            cfg = EvalConfig(
+                controller=c,
+                scenario=scn,
+                run_dir=str(rep.run_dir) if rep.run_dir else None,
+                scenario_config=ScenarioConfig(envs=eval_envs, trajs=eval_trajs, seed=1),
+            )
+            res = evaluate(cfg, d, workers=workers or 1, force=True)
+            a = res.results["aggregate"]
+            log(
+                f"      {scn:<11} {c:<8} EE RMSE {1e3 * a['ee_rmse']:7.2f} mm, "
+                f"diverged {a['diverged']}"
+            )
+            rep.eval_dirs.append(d)
+    log("[4/4] compare")
+    _, rep.report = compare(rep.eval_dirs, out / "report")
+    return rep

@@ -1,0 +1,30 @@
+"""``cadelac demo``: collect, train, evaluate and compare on small embedded defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cadelac.demo import run_demo
+from cadelac_cli.common import cli_errors, console
+
+
+def demo_command(
+    out: Annotated[Path, typer.Option(help="Where the demo writes everything.")] = Path(
+        "runs/demo"
+    ),
+    workers: Annotated[int | None, typer.Option(help="Parallel processes.")] = None,
+    force: Annotated[bool, typer.Option(help="Recollect the dataset.")] = False,
+) -> None:
+    """Run the pipeline end to end and print where the report is."""
+    with cli_errors():
+        rep = run_demo(out, workers=workers, force=force, log=console.print)
+        for s in rep.skipped:
+            console.print(f"[yellow]skipped:[/] {s}")
+        console.print(f"report: [bold]{rep.report}[/]")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("demo")(demo_command)
