@@ -19,7 +19,8 @@ from rich.console import Console
 from cadelac.errors import CadelacError, ConfigError
 
 console = Console()
-err_console = Console(stderr=True)
+# soft_wrap: error lines stay whole (copyable, greppable) instead of hard-wrapped at 80 columns.
+err_console = Console(stderr=True, soft_wrap=True)
 
 
 @contextlib.contextmanager
