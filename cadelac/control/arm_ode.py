@@ -1,0 +1,255 @@
+"""The MPC's continuous-time model: forward dynamics of nominal + payload + external torque +
+residual, with its *explicit* Jacobian (never differentiated through a symbolic solve).
+
+State ``x = [qd, q]`` (2 nq), input ``u = tau`` (nq) [N·m], parameters ``p`` (see
+:class:`ParameterLayout`): ``[tau_ext (nq) [N·m], payload mass [kg], payload CoM (3) [m],
+z (nz)]``, all held constant over the horizon. The model is
+
+    M(q) qdd = u + tau_ext - n(q, qd) - n~(q, qd, z),   M = H(q; payload) + H~(q, z)
+
+(``n = C qd + g`` nominal from the symbolic RNEA, ``n~ = c~ + g~`` the residual). With the
+inverse dynamics ``ID(q, qd, a) = RNEA(q, qd, a) + tau~(q, qd, a, z)`` (affine in ``a``) the
+Jacobian follows from implicit differentiation at ``a = qdd``:
+
+    d qdd / d(q, qd) = -M^-1 ∂ID/∂(q, qd) |_{a = qdd},     d qdd / d u = M^-1
+
+``M`` is factorised once by a hand-written Cholesky ``M = L Lᵀ`` and every solve reuses it.
+(Differentiating ``solve(M, rhs)`` symbolically instead blows the expression up ~100×.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from cadelac.control.residual import ResidualFunctions
+from cadelac.control.symbolic_rnea import rnea_expression
+from cadelac.errors import ConfigError
+from cadelac.robot.nominal import NominalModel
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Positions of the model parameters in ``p``: ``[tau_ext, m_payload, com_payload, z]``."""
+
+    nq: int
+    nz: int = 0
+
+    @property
+    def size(self) -> int:
+        return self.nq + 4 + self.nz
+
+    @property
+    def tau_ext(self) -> slice:
+        return slice(0, self.nq)
+
+    @property
+    def payload_mass(self) -> int:
+        return self.nq
+
+    @property
+    def payload_com(self) -> slice:
+        return slice(self.nq + 1, self.nq + 4)
+
+    @property
+    def z(self) -> slice:
+        return slice(self.nq + 4, self.nq + 4 + self.nz)
+
+    def pack(
+        self,
+        tau_ext: np.ndarray | None = None,
+        payload: Payload = NO_PAYLOAD,
+        z: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The parameter vector (size,) for the given context.
+
+        Raises:
+            ConfigError: on a wrong shape or non-finite value.
+        """
+        p = np.zeros(self.size)
+        if tau_ext is not None:
+            p[self.tau_ext] = _checked(tau_ext, self.nq, "tau_ext")
+        p[self.payload_mass] = payload.mass
+        p[self.payload_com] = payload.com_array
+        if z is not None:
+            if self.nz == 0:
+                raise ConfigError("this model takes no context z")
+            p[self.z] = _checked(z, self.nz, "z")
+        elif self.nz:
+            raise ConfigError(f"this model needs a context z of size {self.nz}")
+        return p
+
+
+def _checked(v: np.ndarray, n: int, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ConfigError(f"{name} must be {n} finite numbers, got shape {np.shape(v)}")
+    return a
+
+
+def cholesky_sx(M: ca.SX) -> ca.SX:
+    """Lower Cholesky factor of a symmetric positive definite SX matrix (n, n)."""
+    n = M.size1()
+    L = ca.SX.zeros(n, n)
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s = s - L[j, k] * L[j, k]
+        L[j, j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s = s - L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    return L
+
+
+def cholesky_solve_sx(L: ca.SX, B: ca.SX) -> ca.SX:
+    """``X = (L Lᵀ)^-1 B`` by forward and back substitution, B of shape (n, m)."""
+    n, m = B.size1(), B.size2()
+    Y = ca.SX.zeros(n, m)
+    for i in range(n):
+        s = B[i, :]
+        for k in range(i):
+            s = s - L[i, k] * Y[k, :]
+        Y[i, :] = s / L[i, i]
+    X = ca.SX.zeros(n, m)
+    for i in reversed(range(n)):
+        s = Y[i, :]
+        for k in range(i + 1, n):
+            s = s - L[k, i] * X[k, :]
+        X[i, :] = s / L[i, i]
+    return X
+
+
+class ODEFunctions(NamedTuple):
+    """CasADi functions of the model (inputs by name in brackets).
+
+    ``residual_jacobian`` and ``ode_frozen`` exist only for a model with a residual: the
+    first gives ``J~ = ∂tau~/∂(q, qd)`` (nq, 2nq) at ``(q, qd)`` and ``a = qdd(q, qd, u)``,
+    the second the ODE Jacobian with that ``J~`` supplied instead of recomputed:
+    ``d qdd/d(q, qd) = -M^-1 (∂RNEA/∂(q, qd) + J~)``.
+    """
+
+    ode_jacobian: ca.Function  # (q, qd, u, p) -> (qdd, dqdd_dqd, dqdd_dq, Minv)
+    inverse_dynamics: ca.Function  # (q, qd, qdd, p) -> tau [N·m]
+    residual_jacobian: ca.Function | None = None  # (q, qd, u, p) -> J_res (nq, 2nq)
+    ode_frozen: ca.Function | None = None  # (q, qd, u, p, J_res) -> like ode_jacobian
+
+
+class ArmODE:
+    """Symbolic model of one arm: nominal RNEA (+ payload, + tau_ext) and an optional residual.
+
+    One instance without a residual serves the nominal, EKF and oracle predictions (they
+    differ only in ``p``); one with a residual serves CaDeLaC.
+    """
+
+    def __init__(self, nominal: NominalModel, residual: ResidualFunctions | None = None) -> None:
+        if not nominal.payload.is_empty:
+            raise ConfigError("build ArmODE on the unloaded arm; the payload is a parameter")
+        if residual is not None and residual.nq != nominal.nq:
+            raise ConfigError(f"residual has nq={residual.nq}, the arm nq={nominal.nq}")
+        self.nominal = nominal
+        self.residual = residual
+        self.nq = nominal.nq
+        self.nx = 2 * self.nq
+        self.nu = self.nq
+        self.layout = ParameterLayout(self.nq, residual.nz if residual is not None else 0)
+
+    @property
+    def has_residual(self) -> bool:
+        return self.residual is not None
+
+    def fingerprint(self) -> str:
+        """Hash of everything the generated code depends on (masses, placements, residual)."""
+        h = hashlib.sha256()
+        m = self.nominal.model
+        for i in range(1, m.njoints):
+            h.update(m.joints[i].shortname().encode())
+            h.update(np.asarray(m.jointPlacements[i].homogeneous).tobytes())
+            I = m.inertias[i]
+            h.update(np.r_[I.mass, np.asarray(I.lever), np.asarray(I.inertia).ravel()].tobytes())
+        h.update(np.asarray(m.gravity.linear).tobytes())
+        h.update(np.asarray(m.frames[self.nominal.ee_frame_id].placement.homogeneous).tobytes())
+        h.update(
+            str(m.parents.tolist() if hasattr(m.parents, "tolist") else list(m.parents)).encode()
+        )
+        if self.residual is not None:
+            h.update(self.residual.fingerprint().encode())
+        return h.hexdigest()
+
+    def _inverse_dynamics_expr(
+        self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, with_residual: bool = True
+    ) -> ca.SX:
+        lay = self.layout
+        tau = rnea_expression(
+            self.nominal.model,
+            q,
+            qd,
+            a,
+            p[lay.payload_mass],
+            p[lay.payload_com],
+            self.nominal.ee_frame_id,
+        )
+        if self.residual is not None and with_residual:
+            tau = tau + self.residual.tau(q, qd, a, p[lay.z])
+        return tau
+
+    def build(self) -> ODEFunctions:
+        """Build the SX functions (not compiled; see :mod:`cadelac.control.compiled`)."""
+        nq, lay = self.nq, self.layout
+        q, qd, u, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "u", "a"))
+        p = ca.SX.sym("p", lay.size)
+        tau_id = self._inverse_dynamics_expr(q, qd, a, p)
+        J = ca.jacobian(tau_id, ca.vertcat(q, qd, a))
+        H = J[:, 2 * nq :]  # RNEA is affine in a, so this does not depend on a
+        # n(q, qd) = ID(q, qd, 0) minus the external torque convention: ID includes residual.
+        bias = ca.substitute(tau_id, a, ca.SX.zeros(nq))
+        L = cholesky_sx(H)
+        rhs = u + p[lay.tau_ext] - bias
+        qdd = cholesky_solve_sx(L, rhs)
+        dID = ca.substitute(J[:, : 2 * nq], a, qdd)
+        sol = cholesky_solve_sx(L, ca.horzcat(-dID, ca.SX.eye(nq)))
+        dqdd_dq, dqdd_dqd, Minv = sol[:, :nq], sol[:, nq : 2 * nq], sol[:, 2 * nq :]
+        outs = ca.cse([qdd, dqdd_dqd, dqdd_dq, Minv])
+        ode = ca.Function(
+            "ode_jacobian",
+            [q, qd, u, p],
+            outs,
+            ["q", "qd", "u", "p"],
+            ["qdd", "dqdd_dqd", "dqdd_dq", "Minv"],
+        )
+        inv = ca.Function(
+            "inverse_dynamics",
+            [q, qd, a, p],
+            [ca.cse(tau_id)],
+            ["q", "qd", "qdd", "p"],
+            ["tau"],
+        )
+        if self.residual is None:
+            return ODEFunctions(ode, inv)
+        # Frozen-residual-Jacobian variant: the residual's value (hence M, qdd) stays exact
+        # at every RK4 point; only its Jacobian (~85 % of the residual's cost) is supplied.
+        tau_r = self.residual.tau(q, qd, a, p[lay.z])
+        J_r = ca.substitute(ca.jacobian(tau_r, ca.vertcat(q, qd)), a, qdd)
+        res_jac = ca.Function(
+            "residual_jacobian", [q, qd, u, p], [ca.cse(J_r)], ["q", "qd", "u", "p"], ["J_res"]
+        )
+        J_in = ca.SX.sym("J_res", nq, 2 * nq)
+        tau_n = self._inverse_dynamics_expr(q, qd, a, p, with_residual=False)
+        dID_n = ca.substitute(ca.jacobian(tau_n, ca.vertcat(q, qd)), a, qdd)
+        sol_f = cholesky_solve_sx(L, ca.horzcat(-(dID_n + J_in), ca.SX.eye(nq)))
+        outs_f = ca.cse([qdd, sol_f[:, nq : 2 * nq], sol_f[:, :nq], sol_f[:, 2 * nq :]])
+        ode_frozen = ca.Function(
+            "ode_frozen",
+            [q, qd, u, p, J_in],
+            outs_f,
+            ["q", "qd", "u", "p", "J_res"],
+            ["qdd", "dqdd_dqd", "dqdd_dq", "Minv"],
+        )
+        return ODEFunctions(ode, inv, res_jac, ode_frozen)

@@ -1,0 +1,167 @@
+"""Generate C for CasADi functions, compile it once, and cache the shared library by hash.
+
+The key hashes everything the code depends on (the model fingerprint, the horizon and step
+settings, compiler and flags, the CasADi version and the *source* of the modules that build
+the expressions), so a second start with the same model loads the ``.so`` in milliseconds
+without even building the symbolic graph. Libraries are written to a temporary name and
+renamed into place, so concurrent builders never see a half-written file.
+
+``compile=False`` skips code generation and evaluates the functions in CasADi's virtual
+machine (slower, no compiler needed): what the fast tests use.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import casadi as ca
+
+from cadelac.errors import CadelacError, ConfigError
+
+
+class CompilationError(CadelacError):
+    """The C compiler failed on generated model code."""
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """How the MPC's model functions are turned into executable code.
+
+    Attributes:
+        compile: generate C and compile it (False: CasADi virtual machine).
+        flags: compiler flags. ``-O1`` compiles the residual model ~10× faster than ``-O3``
+            for ~2× slower code; the benchmark uses ``-O2 -march=native``.
+        compiler: C compiler executable.
+        threads: OpenMP threads over the horizon's stages (1 = serial, no OpenMP).
+        cache_dir: where libraries live; default ``$CADELAC_CACHE_DIR`` or ``~/.cache/cadelac``.
+    """
+
+    compile: bool = True
+    flags: tuple[str, ...] = ("-O2", "-march=native")
+    compiler: str = "gcc"
+    threads: int = 1
+    cache_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise ConfigError(f"threads must be >= 1, got {self.threads}")
+
+    def resolved_cache_dir(self) -> Path:
+        if self.cache_dir is not None:
+            return Path(self.cache_dir)
+        env = os.environ.get("CADELAC_CACHE_DIR")
+        return Path(env) if env else Path.home() / ".cache" / "cadelac"
+
+
+#: Cheap flags for tests and quick experiments: fast to compile, slower code.
+FAST_BUILD = BuildOptions(flags=("-O1",))
+
+
+class BuildInfo(NamedTuple):
+    """What happened when the functions were obtained."""
+
+    cached: bool  # True: loaded an existing library
+    key: str  # cache key (hex)
+    path: Path | None  # the shared library (None in VM mode)
+    build_s: float  # time to build the symbolic graph + generate C [s]
+    compile_s: float  # time spent in the C compiler [s]
+    load_s: float  # time to load the library [s]
+
+
+def source_digest(files: Sequence[str | Path]) -> str:
+    """SHA-256 over the bytes of ``files`` (the generator's own source code)."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(parts: Sequence[str], options: BuildOptions) -> str:
+    h = hashlib.sha256()
+    for p in (
+        *parts,
+        str(getattr(ca, "__version__", "unknown")),
+        options.compiler,
+        *options.flags,
+        str(options.threads),
+    ):
+        h.update(p.encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def load_or_build(
+    prefix: str,
+    key_parts: Sequence[str],
+    names: Sequence[str],
+    build: Callable[[], Sequence[ca.Function]],
+    options: BuildOptions,
+) -> tuple[dict[str, ca.Function], BuildInfo]:
+    """The functions ``names`` from the cache, or built, compiled and cached.
+
+    Args:
+        prefix: file-name prefix of the library.
+        key_parts: strings identifying the model and settings.
+        names: the function names, in the order ``build`` returns them.
+        build: creates the CasADi functions (only called on a cache miss).
+        options: compilation options.
+
+    Raises:
+        CompilationError: when the compiler fails (its stderr is in the message).
+    """
+    key = cache_key(key_parts, options)
+    if not options.compile:
+        t0 = time.perf_counter()
+        fs = list(build())
+        return dict(zip(names, fs, strict=True)), BuildInfo(
+            False, key, None, time.perf_counter() - t0, 0.0, 0.0
+        )
+    directory = options.resolved_cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    lib = directory / f"{prefix}_{key[:20]}.so"
+    build_s = compile_s = 0.0
+    cached = lib.exists()
+    if not cached:
+        t0 = time.perf_counter()
+        fs = list(build())
+        with tempfile.TemporaryDirectory(prefix="cadelac_cg_") as tmp:
+            cname = f"{prefix}_{key[:20]}.c"
+            gen = ca.CodeGenerator(cname, {"with_header": False, "verbose": False})
+            for f in fs:
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+            build_s = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            tmp_lib = Path(tmp) / "lib.so"
+            cmd = [
+                options.compiler,
+                "-shared",
+                "-fPIC",
+                *options.flags,
+                *(["-fopenmp"] if options.threads > 1 else []),
+                "-o",
+                str(tmp_lib),
+                str(Path(tmp) / cname),
+                "-lm",
+            ]
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if proc.returncode != 0:
+                raise CompilationError(
+                    f"compiling {cname} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
+                )
+            compile_s = time.perf_counter() - t1
+            staged = directory / f".{lib.name}.{os.getpid()}.tmp"
+            shutil.copyfile(tmp_lib, staged)
+            os.replace(staged, lib)
+    t2 = time.perf_counter()
+    out = {n: ca.external(n, str(lib)) for n in names}
+    return out, BuildInfo(cached, key, lib, build_s, compile_s, time.perf_counter() - t2)

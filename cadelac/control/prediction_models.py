@@ -1,0 +1,148 @@
+"""The four prediction models behind one interface: what the MPC integrates over the horizon.
+
+=============  =====================================================  ==================
+name           forward dynamics, M qdd = u + tau_ext - n              context per step
+=============  =====================================================  ==================
+``nominal``    Pinocchio-equivalent rigid body, no payload            none
+``ekf``        nominal + external torque ``tau_ext = J^T F^``          ``tau_ext`` (nq,)
+``cadelac``    ``(H + H~) qdd = u - c - g - c~ - g~``                  ``z`` (nz,)
+``oracle``     nominal with the true payload appended to the EE       none (set_payload)
+=============  =====================================================  ==================
+
+All four are an :class:`~cadelac.control.arm_ode.ArmODE` plus a parameter vector; the
+nominal, ekf and oracle models share one compiled library (the payload and ``tau_ext``
+are parameters), so changing the oracle's payload between episodes costs nothing.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from cadelac.control.arm_ode import ArmODE
+from cadelac.control.residual import ResidualFunctions
+from cadelac.errors import ConfigError
+from cadelac.robot.nominal import NominalModel
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+
+
+class PredictionModel(ABC):
+    """An ``ArmODE`` and the map from the per-step context to its parameters."""
+
+    name: str = ""
+
+    def __init__(self, ode: ArmODE) -> None:
+        self.ode = ode
+
+    @property
+    def nominal(self) -> NominalModel:
+        return self.ode.nominal
+
+    @abstractmethod
+    def parameters(
+        self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Parameter vector for this step's context.
+
+        Raises:
+            ConfigError: for a missing or unexpected context.
+        """
+
+    def gravity_model(self) -> NominalModel:
+        """Pinocchio model whose gravity the PD fallback compensates."""
+        return self.ode.nominal
+
+
+class NominalPrediction(PredictionModel):
+    name = "nominal"
+
+    def parameters(
+        self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
+    ) -> np.ndarray:
+        if z is not None or tau_ext is not None:
+            raise ConfigError("the nominal model takes no context (z / tau_ext)")
+        return self.ode.layout.pack()
+
+
+class ExternalTorquePrediction(PredictionModel):
+    """Nominal plus an external joint torque held constant over the horizon [N·m]."""
+
+    name = "ekf"
+
+    def parameters(
+        self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
+    ) -> np.ndarray:
+        if z is not None:
+            raise ConfigError("the external-torque model takes no context z")
+        return self.ode.layout.pack(tau_ext=tau_ext)
+
+
+class ResidualPrediction(PredictionModel):
+    """Nominal plus the context-aware residual DeLaN with ``z`` held over the horizon."""
+
+    name = "cadelac"
+
+    def __init__(self, ode: ArmODE) -> None:
+        if not ode.has_residual:
+            raise ConfigError("ResidualPrediction needs an ArmODE with a residual")
+        super().__init__(ode)
+
+    def parameters(
+        self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
+    ) -> np.ndarray:
+        if tau_ext is not None:
+            raise ConfigError("the CaDeLaC model takes no tau_ext")
+        if z is None:
+            raise ConfigError("the CaDeLaC model needs the context z at every step")
+        return self.ode.layout.pack(z=z)
+
+
+class OraclePrediction(PredictionModel):
+    """The nominal arm with the true payload (point mass at the EE) appended."""
+
+    name = "oracle"
+
+    def __init__(self, ode: ArmODE, payload: Payload = NO_PAYLOAD) -> None:
+        super().__init__(ode)
+        self.set_payload(payload)
+
+    def set_payload(self, payload: Payload) -> None:
+        """Change the payload (no recompilation: it is a model parameter)."""
+        if not isinstance(payload, Payload):
+            raise ConfigError(f"payload must be a Payload, got {type(payload).__name__}")
+        self.payload = payload
+        self._gravity = self.ode.nominal.with_payload(payload)
+
+    def parameters(
+        self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
+    ) -> np.ndarray:
+        if z is not None or tau_ext is not None:
+            raise ConfigError("the oracle model takes no context (z / tau_ext)")
+        return self.ode.layout.pack(payload=self.payload)
+
+    def gravity_model(self) -> NominalModel:
+        return self._gravity
+
+
+def build_prediction_model(
+    name: str,
+    nominal: NominalModel,
+    residual: ResidualFunctions | None = None,
+    payload: Payload = NO_PAYLOAD,
+) -> PredictionModel:
+    """The prediction model ``name`` (nominal, ekf, cadelac, oracle) on the unloaded arm."""
+    if name == "cadelac":
+        if residual is None:
+            raise ConfigError("the 'cadelac' model needs a residual model")
+        return ResidualPrediction(ArmODE(nominal, ResidualFunctions.coerce(residual)))
+    if residual is not None:
+        raise ConfigError(f"the {name!r} model takes no residual")
+    ode = ArmODE(nominal)
+    if name == "nominal":
+        return NominalPrediction(ode)
+    if name == "ekf":
+        return ExternalTorquePrediction(ode)
+    if name == "oracle":
+        return OraclePrediction(ode, payload)
+    raise ConfigError(f"unknown prediction model {name!r}; choose nominal, ekf, cadelac, oracle")

@@ -1,0 +1,195 @@
+"""The residual-dynamics interface the MPC consumes: four CasADi functions of (q, qd, qdd, z).
+
+The trained context-aware residual DeLaN is exported (``cadelac.dynamics.casadi_export``) as
+
+    H_res(q, z)          -> H~ (nq, nq)   [kg·m²]   symmetric positive definite
+    c_res(q, qd, z)      -> c~ (nq,)      [N·m]     Coriolis/centrifugal residual
+    g_res(q, z)          -> g~ (nq,)      [N·m]     gravity-like residual dV~/dq
+    tau_res(q, qd, qdd, z) -> H~ qdd + c~ + g~      [N·m]
+
+with ``z`` (nz,) the context, held constant over the MPC horizon. :class:`ResidualFunctions`
+wraps exactly these four, checks their signatures, and gives them a content fingerprint for
+the compiled-model cache. :func:`random_delan_residual` builds a synthetic residual of the
+paper's architecture (tanh MLPs 30-20 on ``[cos q, sin q, z]``, ``L`` with softplus + eps
+diagonal) for tests and the benchmark; :func:`zero_residual` one whose terms are all zero.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cadelac.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ResidualFunctions:
+    """The residual model as four CasADi Functions (see the module docstring)."""
+
+    H: ca.Function
+    c: ca.Function
+    g: ca.Function
+    tau: ca.Function
+
+    def __post_init__(self) -> None:
+        nq = self.H.size1_out(0)
+        nz = self.H.numel_in(1)
+        expected = {
+            "H_res": (self.H, [nq, nz], (nq, nq)),
+            "c_res": (self.c, [nq, nq, nz], (nq, 1)),
+            "g_res": (self.g, [nq, nz], (nq, 1)),
+            "tau_res": (self.tau, [nq, nq, nq, nz], (nq, 1)),
+        }
+        for name, (f, n_in, out) in expected.items():
+            if not isinstance(f, ca.Function):
+                raise ConfigError(f"residual {name} must be a casadi.Function, got {type(f)}")
+            sizes = [f.numel_in(i) for i in range(f.n_in())]
+            if sizes != n_in or f.n_out() < 1 or (f.size1_out(0), f.size2_out(0)) != out:
+                raise ConfigError(
+                    f"residual {name}: inputs {sizes} / output {f.size_out(0)} do not match "
+                    f"the expected inputs {n_in} / output {out}"
+                )
+
+    @property
+    def nq(self) -> int:
+        return int(self.H.size1_out(0))
+
+    @property
+    def nz(self) -> int:
+        return int(self.H.numel_in(1))
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the four functions' serialisations (weights included)."""
+        h = hashlib.sha256()
+        for f in (self.H, self.c, self.g, self.tau):
+            h.update(f.serialize().encode())
+        return h.hexdigest()
+
+    @classmethod
+    def coerce(cls, obj: Any) -> ResidualFunctions:
+        """Accept a :class:`ResidualFunctions`, a mapping or an object with the four functions
+        under the names ``H_res, c_res, g_res, tau_res`` (or ``H, c, g, tau``).
+
+        Raises:
+            ConfigError: when one of the four functions is missing.
+        """
+        if isinstance(obj, cls):
+            return obj
+
+        def get(*names: str) -> Any:
+            for n in names:
+                if isinstance(obj, dict) and n in obj:
+                    return obj[n]
+                if hasattr(obj, n):
+                    return getattr(obj, n)
+            raise ConfigError(f"residual model lacks {names[0]} (got {type(obj).__name__})")
+
+        return cls(
+            H=get("H_res", "H"), c=get("c_res", "c"), g=get("g_res", "g"), tau=get("tau_res", "tau")
+        )
+
+
+def _mlp(x: ca.SX, weights: Sequence[tuple[np.ndarray, np.ndarray]]) -> ca.SX:
+    """tanh MLP with a linear output layer."""
+    h = x
+    for i, (W, b) in enumerate(weights):
+        h = ca.mtimes(ca.DM(W), h) + ca.DM(b)
+        if i < len(weights) - 1:
+            h = ca.tanh(h)
+    return h
+
+
+def _random_weights(
+    rng: np.random.Generator, sizes: Sequence[int], out_scale: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    layers = []
+    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
+        W = rng.normal(size=(b, a)) / np.sqrt(a)
+        if i == len(sizes) - 2:
+            W = W * out_scale
+        layers.append((W, 0.1 * rng.normal(size=b)))
+    return layers
+
+
+def delan_residual_from_networks(
+    nq: int,
+    nz: int,
+    inertia_weights: Sequence[tuple[np.ndarray, np.ndarray]],
+    potential_weights: Sequence[tuple[np.ndarray, np.ndarray]],
+    eps: float = 0.1,
+    potential_scale: float = 1.0,
+) -> ResidualFunctions:
+    """Residual DeLaN terms from tanh-MLP weights ``[(W, b), ...]`` on ``[cos q, sin q, z]``.
+
+    ``L`` entries = inertia-net outputs, diagonal first (softplus + eps) then the strictly
+    lower triangle row-major; ``V~ = potential_scale · v``. The Coriolis term is
+    ``c~ = jtimes(H~ qd, q, qd) - ∇_q (qd^T H~ qd / 2)`` (cheaper than a full Jacobian).
+    """
+    q, qd, qdd, z = (ca.SX.sym(n, m) for n, m in (("q", nq), ("qd", nq), ("qdd", nq), ("z", nz)))
+    x = ca.vertcat(ca.cos(q), ca.sin(q), z)
+    out = _mlp(x, inertia_weights)
+    L = ca.SX.zeros(nq, nq)
+    for i in range(nq):
+        L[i, i] = ca.log1p(ca.exp(out[i])) + eps
+    k = nq
+    for i in range(nq):
+        for j in range(i):
+            L[i, j] = out[k]
+            k += 1
+    H = ca.mtimes(L, L.T)
+    V = potential_scale * _mlp(x, potential_weights)[0]
+    g = ca.gradient(V, q)
+    Hqd = ca.mtimes(H, qd)
+    c = ca.jtimes(Hqd, q, qd) - ca.gradient(0.5 * ca.dot(qd, Hqd), q)
+    tau = ca.mtimes(H, qdd) + c + g
+    return ResidualFunctions(
+        H=ca.Function("H_res", [q, z], [H], ["q", "z"], ["H"]),
+        c=ca.Function("c_res", [q, qd, z], [c], ["q", "qd", "z"], ["c"]),
+        g=ca.Function("g_res", [q, z], [g], ["q", "z"], ["g"]),
+        tau=ca.Function("tau_res", [q, qd, qdd, z], [tau], ["q", "qd", "qdd", "z"], ["tau"]),
+    )
+
+
+def random_delan_residual(
+    nq: int = 7,
+    nz: int = 10,
+    hidden: Sequence[int] = (30, 20),
+    seed: int = 0,
+    eps: float = 0.1,
+    inertia_scale: float = 0.3,
+    potential_scale: float = 1.0,
+) -> ResidualFunctions:
+    """A synthetic residual of the paper's DeLaN architecture with random weights.
+
+    Args:
+        inertia_scale: scale of the inertia net's last layer (keeps H~ moderate).
+        potential_scale: gain on the potential [J].
+    """
+    rng = np.random.default_rng(seed)
+    n_in = 2 * nq + nz
+    inertia = _random_weights(rng, [n_in, *hidden, nq * (nq + 1) // 2], inertia_scale)
+    # Shift the diagonal pre-activations down so softplus(.) + eps stays near eps (small H~).
+    W, b = inertia[-1]
+    b = b.copy()
+    b[:nq] -= 3.0
+    inertia[-1] = (W, b)
+    potential = _random_weights(rng, [n_in, *hidden, 1], 1.0)
+    return delan_residual_from_networks(nq, nz, inertia, potential, eps, potential_scale)
+
+
+def zero_residual(nq: int = 7, nz: int = 10) -> ResidualFunctions:
+    """A residual whose H~, c~, g~ and tau~ are identically zero (CaDeLaC == nominal)."""
+    q, qd, qdd, z = (ca.SX.sym(n, m) for n, m in (("q", nq), ("qd", nq), ("qdd", nq), ("z", nz)))
+    zero = ca.SX.zeros(nq, 1)
+    return ResidualFunctions(
+        H=ca.Function("H_res", [q, z], [ca.SX.zeros(nq, nq)], ["q", "z"], ["H"]),
+        c=ca.Function("c_res", [q, qd, z], [zero], ["q", "qd", "z"], ["c"]),
+        g=ca.Function("g_res", [q, z], [zero], ["q", "z"], ["g"]),
+        tau=ca.Function("tau_res", [q, qd, qdd, z], [zero], ["q", "qd", "qdd", "z"], ["tau"]),
+    )

@@ -1,0 +1,159 @@
+"""The compiled preparation phase of a real-time iteration: linearise the horizon and emit the
+QP data (see :mod:`cadelac.control.ocp_qp` for the QP) in one C call.
+
+``rti_prepare(X, U, p, X_ref, A_ref, w_ff, Q, R, tau_max) -> (a, b, g, lbx, ubx, check,
+defect, U_ref)``
+evaluates the RK4 step and its Jacobians on all N intervals (``map``: serial, or OpenMP over
+stages) and scatters ``A_k, B_k`` straight into the QP's sparse constraint matrix ``a``, so
+nothing of size ~3500 crosses the CasADi/numpy boundary (that conversion costs ~0.3 ms,
+as much as the QP): the outputs go to HPIPM as CasADi matrices. ``check`` is the sum of all
+QP data (non-finite iff any entry is), ``defect = max |x_{k+1} - F(x_k, u_k)|``.
+Shapes: X (nx, N+1) with X[:, 0] the measured state, U (nu, N), p (np,), X_ref (nx, N+1),
+A_ref (nu, N) reference accelerations [rad/s²], Q (nx,), R (nu,), tau_max (nu,) [N·m].
+The torque reference is
+``U_ref = w_ff · sat(ID(q_ref, qd_ref, A_ref; p))`` (w_ff = 0: the paper's ``||u||_R``).
+
+Also built: ``rk4_stage(x, u, p) -> (x_next, A, B)`` (one interval, used by the EKF and the
+tests) and ``inverse_dynamics_h(Q, QD, QDD, p) -> TAU`` (the model's inverse dynamics on N
+points, for a feed-forward torque reference).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+
+from cadelac.control.arm_ode import ArmODE
+from cadelac.control.compiled import BuildInfo, BuildOptions, load_or_build, source_digest
+from cadelac.control.discretisation import rk4_stage_function
+from cadelac.control.ocp_qp import OcpQpLayout
+
+PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h", "ode_jacobian")
+
+#: The modules whose source determines the generated code (part of the cache key).
+GENERATOR_SOURCES = tuple(
+    str(Path(__file__).with_name(n))
+    for n in (
+        "symbolic_rnea.py",
+        "arm_ode.py",
+        "residual.py",
+        "discretisation.py",
+        "ocp_qp.py",
+        "rti_prep.py",
+    )
+)
+
+
+def build_prep_functions(
+    ode: ArmODE,
+    N: int,
+    dt: float,
+    steps: int = 1,
+    threads: int = 1,
+    frozen_residual_jacobian: bool = False,
+) -> list[ca.Function]:
+    """The functions of :data:`PREP_NAMES`, uncompiled.
+
+    Args:
+        ode: the model.
+        N: horizon (intervals); dt: interval [s]; steps: RK4 steps per interval.
+        threads: > 1 maps the stages with OpenMP.
+        frozen_residual_jacobian: residual Jacobian once per interval (see
+            :func:`~cadelac.control.discretisation.rk4_stage_function`); no effect without
+            a residual.
+    """
+    fns = ode.build()
+    frozen = None
+    if frozen_residual_jacobian and fns.residual_jacobian is not None:
+        assert fns.ode_frozen is not None
+        frozen = (fns.residual_jacobian, fns.ode_frozen)
+    stage = rk4_stage_function(fns.ode_jacobian, dt, steps, frozen)
+    nx, nu, n_p = ode.nx, ode.nu, ode.layout.size
+    layout = OcpQpLayout(N, nx, nu)
+    _, a_src = layout.constraint_structure()
+
+    X = ca.MX.sym("X", nx, N + 1)
+    U = ca.MX.sym("U", nu, N)
+    p = ca.MX.sym("p", n_p)
+    Xr = ca.MX.sym("X_ref", nx, N + 1)
+    Ar = ca.MX.sym("A_ref", nu, N)
+    w_ff = ca.MX.sym("w_ff")
+    Qw = ca.MX.sym("Q", nx)
+    Rw = ca.MX.sym("R", nu)
+    tmax = ca.MX.sym("tau_max", nu)
+
+    # Feed-forward torque reference u_ref = w_ff · sat(ID(q_ref, qd_ref, qdd_ref; p)).
+    inv = fns.inverse_dynamics.map(N, "serial")
+    tau_id = inv(Xr[nu:, :N], Xr[:nu, :N], Ar, ca.repmat(p, 1, N))
+    sat = ca.fmin(ca.fmax(tau_id, -ca.repmat(tmax, 1, N)), ca.repmat(tmax, 1, N))
+    Ur = w_ff * sat
+    mapped = stage.map(N, "openmp" if threads > 1 else "serial")
+    Xn, A_all, B_all = mapped(X[:, :N], U, ca.repmat(p, 1, N))
+    vals = ca.vertcat(ca.vec(A_all), ca.vec(B_all), ca.MX(-1.0))
+    a_nz = vals[[int(i) for i in a_src]]
+    b = ca.vec(X[:, 1:] - Xn)
+    gu = ca.repmat(Rw, 1, N) * (U - Ur)
+    gx = ca.repmat(Qw, 1, N) * (X[:, 1:] - Xr[:, 1:])
+    g = ca.vec(ca.vertcat(gu, gx))
+    big = ca.MX(ca.inf * ca.DM.ones(nx, N))
+    lbx = ca.vec(ca.vertcat(-ca.repmat(tmax, 1, N) - U, -big))
+    ubx = ca.vec(ca.vertcat(ca.repmat(tmax, 1, N) - U, big))
+    a = ca.MX(layout.constraint_structure()[0], a_nz)
+    # NaN/inf anywhere in the model outputs propagates into this sum (a finiteness check
+    # without moving the 3500 Jacobian entries to numpy).
+    check = ca.sum1(a_nz) + ca.sum1(b) + ca.sum1(g)
+    defect = ca.mmax(ca.fabs(b))
+    prep = ca.Function(
+        "rti_prepare",
+        [X, U, p, Xr, Ar, w_ff, Qw, Rw, tmax],
+        [a, b, g, lbx, ubx, check, defect, Ur],
+        ["X", "U", "p", "X_ref", "A_ref", "w_ff", "Q", "R", "tau_max"],
+        ["a", "b", "g", "lbx", "ubx", "check", "defect", "U_ref"],
+    )
+    Qs, QDs, QDDs = (ca.MX.sym(n, ode.nq, N) for n in ("Q", "QD", "QDD"))
+    inv_h = ca.Function(
+        "inverse_dynamics_h",
+        [Qs, QDs, QDDs, p],
+        [inv(Qs, QDs, QDDs, ca.repmat(p, 1, N))],
+        ["Q", "QD", "QDD", "p"],
+        ["TAU"],
+    )
+    # The stage function again under its own (exported) name.
+    xs, us, ps = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", n_p)
+    stage_f = ca.Function(
+        "rk4_stage", [xs, us, ps], list(stage(xs, us, ps)), ["x", "u", "p"], ["x_next", "A", "B"]
+    )
+    return [prep, stage_f, inv_h, fns.ode_jacobian]
+
+
+def load_prep_functions(
+    ode: ArmODE,
+    N: int,
+    dt: float,
+    steps: int,
+    frozen_residual_jacobian: bool,
+    options: BuildOptions,
+) -> tuple[dict[str, ca.Function], BuildInfo]:
+    """The functions of :data:`PREP_NAMES` from the cache, or generated and compiled once.
+
+    The cache key covers the model fingerprint, N, dt, steps, the sensitivity mode, the
+    OpenMP thread count, compiler flags and the generator's source code.
+    """
+    frozen = bool(frozen_residual_jacobian and ode.has_residual)
+    parts = [
+        ode.fingerprint(),
+        source_digest(GENERATOR_SOURCES),
+        f"N={N}",
+        f"dt={dt!r}",
+        f"steps={steps}",
+        f"frozen={frozen}",
+    ]
+    prefix = "mpc_residual" if ode.has_residual else "mpc_nominal"
+    return load_or_build(
+        prefix,
+        parts,
+        PREP_NAMES,
+        lambda: build_prep_functions(ode, N, dt, steps, options.threads, frozen),
+        options,
+    )

@@ -1,0 +1,153 @@
+"""Controller settings: the paper's controller-parameter table (Appendix B) as defaults.
+
+N = 12, dt = 20 ms (50 Hz), x = [qd, q]:
+Q = diag(100·1_4, 50·1_3 | 1e3·1_4, 500·1_3)   (velocities first, then positions)
+R = diag(0.2·1_4, 1.0·1_3)
+tau_max = -tau_min = [87, 87, 87, 87, 12, 12, 12] N·m
+Q_EKF = diag(1_7, 0.1·1_7, 100·1_3),  R_EKF = 0.01·1_14
+Kp = [10, 10, 10, 10, 5, 5, 2],  Kd = [2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from cadelac.control.compiled import BuildOptions
+from cadelac.errors import ConfigError
+
+TorqueCost = Literal["absolute", "feedforward"]
+ResidualSensitivity = Literal["exact", "frozen"]
+
+PAPER_Q_VELOCITY = (100.0,) * 4 + (50.0,) * 3
+PAPER_Q_POSITION = (1e3,) * 4 + (500.0,) * 3
+PAPER_R = (0.2,) * 4 + (1.0,) * 3
+PAPER_KP = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)
+PAPER_KD = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)
+
+
+def _positive(name: str, values: tuple[float, ...], allow_zero: bool = False) -> None:
+    a = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(a) | ((a < 0) if allow_zero else (a <= 0))
+    if a.ndim != 1 or bad.any():
+        raise ConfigError(f"{name} must be finite and {'>=' if allow_zero else '>'} 0: {values}")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the SQP-RTI tracking MPC.
+
+    Attributes:
+        horizon: number of intervals N.
+        dt: interval length = control period [s].
+        q_weight_velocity, q_weight_position: diagonal of Q on qd [1/(rad/s)²] and on q
+            [1/rad²]; the same Q weights the terminal state.
+        r_weight: diagonal of R [1/(N·m)²].
+        tau_max: symmetric torque bound [N·m]; ``None`` = the robot spec's limits.
+        torque_cost: ``"feedforward"`` penalises ``u - u_ref`` with ``u_ref`` the model's
+            inverse dynamics of the reference; ``"absolute"`` penalises ``u`` (the paper's
+            Eq. (8) taken literally). See the README of this package for why feedforward is
+            the default.
+        integrator_steps: RK4 steps per interval.
+        residual_sensitivity: ``"exact"`` RK4 sensitivities, or ``"frozen"``: the residual's
+            Jacobian once per interval (values stay exact; ~3× cheaper residual).
+        first_iterations: SQP iterations on the first step after a reset (cold start).
+        qp_mode, qp_max_iter, qp_tol: HPIPM's mode ("speed_abs", "speed", "balance",
+            "robust"), iteration limit and residual tolerance (None: the mode's default;
+            1e-8 on this cost scale does not converge in 50 iterations).
+        fallback_kp, fallback_kd: PD gains of the gravity-compensation fallback
+            [N·m/rad], [N·m·s/rad] (the paper's 1 kHz regularising gains).
+        build: how model code is generated and compiled.
+    """
+
+    horizon: int = 12
+    dt: float = 0.02
+    q_weight_velocity: tuple[float, ...] = PAPER_Q_VELOCITY
+    q_weight_position: tuple[float, ...] = PAPER_Q_POSITION
+    r_weight: tuple[float, ...] = PAPER_R
+    tau_max: tuple[float, ...] | None = None
+    torque_cost: TorqueCost = "feedforward"
+    integrator_steps: int = 1
+    residual_sensitivity: ResidualSensitivity = "exact"
+    first_iterations: int = 3
+    qp_mode: str = "speed"
+    qp_max_iter: int = 50
+    qp_tol: float | None = None
+    fallback_kp: tuple[float, ...] = PAPER_KP
+    fallback_kd: tuple[float, ...] = PAPER_KD
+    build: BuildOptions = field(default_factory=BuildOptions)
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ConfigError(f"dt must be > 0 s, got {self.dt}")
+        if self.integrator_steps < 1 or self.first_iterations < 1 or self.qp_max_iter < 1:
+            raise ConfigError("integrator_steps, first_iterations and qp_max_iter must be >= 1")
+        if self.torque_cost not in ("absolute", "feedforward"):
+            raise ConfigError(
+                f"torque_cost must be 'absolute' or 'feedforward': {self.torque_cost}"
+            )
+        if self.residual_sensitivity not in ("exact", "frozen"):
+            raise ConfigError(
+                f"residual_sensitivity must be exact|frozen: {self.residual_sensitivity}"
+            )
+        if self.qp_mode not in ("speed_abs", "speed", "balance", "robust"):
+            raise ConfigError(f"unknown HPIPM mode {self.qp_mode!r}")
+        _positive("q_weight_velocity", self.q_weight_velocity)
+        _positive("q_weight_position", self.q_weight_position)
+        _positive("r_weight", self.r_weight)
+        _positive("fallback_kp", self.fallback_kp, allow_zero=True)
+        _positive("fallback_kd", self.fallback_kd, allow_zero=True)
+        if self.tau_max is not None:
+            _positive("tau_max", self.tau_max)
+        n = len(self.r_weight)
+        for name in ("q_weight_velocity", "q_weight_position", "fallback_kp", "fallback_kd"):
+            if len(getattr(self, name)) != n:
+                raise ConfigError(f"{name} has {len(getattr(self, name))} entries, expected {n}")
+        if self.tau_max is not None and len(self.tau_max) != n:
+            raise ConfigError(f"tau_max has {len(self.tau_max)} entries, expected {n}")
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Diagonal of Q on x = [qd, q], shape (2 nq,)."""
+        return np.r_[self.q_weight_velocity, self.q_weight_position].astype(float)
+
+    @property
+    def R(self) -> np.ndarray:
+        """Diagonal of R, shape (nq,)."""
+        return np.asarray(self.r_weight, dtype=float)
+
+
+@dataclass(frozen=True)
+class EKFSettings:
+    """Settings of the external-force EKF (state [q, qd, F_ee], observation [q, qd]).
+
+    Attributes:
+        q_position, q_velocity, q_force: diagonal process noise per step for q [rad²],
+            qd [(rad/s)²], F [N²].
+        r_measurement: measurement noise of q and qd.
+        p0_state, p0_force: initial covariance of (q, qd) and of F.
+    """
+
+    q_position: float = 1.0
+    q_velocity: float = 0.1
+    q_force: float = 100.0
+    r_measurement: float = 0.01
+    p0_state: float = 0.01
+    p0_force: float = 100.0
+
+    def __post_init__(self) -> None:
+        _positive(
+            "EKF noise",
+            (
+                self.q_position,
+                self.q_velocity,
+                self.q_force,
+                self.r_measurement,
+                self.p0_state,
+                self.p0_force,
+            ),
+        )
