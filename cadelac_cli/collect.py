@@ -115,16 +115,16 @@ def collect_command(
             f"{cfg.duration:g} s at {1 / cfg.sim.control_dt:g} Hz = {cfg.total_samples:,} samples"
         )
         try:
-            with progress:
-                summary = collect(
-                    cfg,
-                    out,
-                    workers=workers,
-                    force=force,
-                    resume=resume,
-                    on_start=on_start,
-                    on_env_done=on_env_done,
-                )
+            # Not ``with progress``: that would draw the bar before the input checks.
+            summary = collect(
+                cfg,
+                out,
+                workers=workers,
+                force=force,
+                resume=resume,
+                on_start=on_start,
+                on_env_done=on_env_done,
+            )
         except KeyboardInterrupt:
             console.print(
                 f"[yellow]interrupted:[/] finished environments are kept in {out}.partial; "

@@ -63,10 +63,12 @@ def run_episode(
         if k == samples:
             break
         u = controller(meas.q, meas.qd, q_ref[k], qd_ref[k], qdd_ref[k])
-        saturated += bool(np.any(np.abs(u) >= limit))
+        saturated += bool((np.abs(u) >= limit).any())
         tau[k] = u
         qdd_true[k] = sim.step(u)
-        if not sim.is_finite() or np.abs(sim.data.qvel).max() > MAX_JOINT_SPEED:
+        # `not speed <= max` is also true for NaN; qpos is checked separately.
+        speed = np.abs(sim.data.qvel).max()
+        if not speed <= MAX_JOINT_SPEED or not np.isfinite(sim.data.qpos).all():
             diverged = True
             # Keep the arrays finite so the record validates; the episode is dropped upstream.
             q[k + 1 :], qd[k + 1 :] = q[k], 0.0

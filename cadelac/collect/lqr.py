@@ -74,6 +74,7 @@ class ComputedTorqueLQR:
         self.config = config or LQRConfig()
         self.K = lqr_gain(nominal.nq, dt, self.config)
         self.tau_limit = nominal.spec.tau_limit.copy()
+        self._neg_limit = -self.tau_limit
         self._model, self._data = nominal.model, nominal.data
 
     def __call__(
@@ -89,6 +90,9 @@ class ComputedTorqueLQR:
         # RNEA with qdd = v gives H v + C qd + g in one pass; the floor adds its share on top.
         tau = pin.rnea(self._model, self._data, q, qd, v)
         if self.config.inertia_floor > 0:
-            H_diag = np.diag(self.nominal.mass_matrix(q))
+            # Only the diagonal of H is needed, and CRBA fills it; symmetrising the whole
+            # matrix (NominalModel.mass_matrix) cost ~10x the CRBA itself per control step.
+            H_diag = np.diag(pin.crba(self._model, self._data, q))
             tau += np.maximum(self.config.inertia_floor - H_diag, 0.0) * v
-        return np.clip(tau, -self.tau_limit, self.tau_limit)
+        # minimum/maximum == clip for these arrays, without np.clip's dispatch overhead.
+        return np.minimum(np.maximum(tau, self._neg_limit), self.tau_limit)

@@ -154,8 +154,10 @@ def collect(
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     out = Path(out)
-    if out.parent and not out.parent.exists():
+    if not out.parent.exists():
         raise ConfigError(f"output directory {out.parent} does not exist")
+    if not out.parent.is_dir():
+        raise ConfigError(f"output directory {out.parent} is not a directory")
     if not os.access(out.parent, os.W_OK):
         raise ConfigError(f"output directory {out.parent} is not writable")
 

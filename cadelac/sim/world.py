@@ -163,8 +163,14 @@ class ArmSim:
         """
         n = self.config.substeps if substeps is None else substeps
         self.data.ctrl[:] = tau
-        # mj_step computes the acceleration of the state it starts from, so the first
-        # sub-step's qacc is the acceleration at the sample time; no extra forward pass.
+        if self.config.integrator == "RK4":
+            # mj_RungeKutta leaves the last stage's acceleration in qacc, not the start's.
+            mujoco.mj_forward(self.model, self.data)
+            qacc = self.data.qacc.copy()
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            return qacc
+        # With Euler/implicit integrators mj_step computes the acceleration of the state it
+        # starts from, so the first sub-step's qacc is the acceleration at the sample time.
         mujoco.mj_step(self.model, self.data)
         qacc = self.data.qacc.copy()
         if n > 1:
