@@ -1,0 +1,148 @@
+"""The context-aware residual DeLaN: history encoder + residual DeLaN, and its config.
+
+    z = E(history)                     history: (B, n_h, 3 nq) of [q, qd, tau_res] before step k
+    tau_res = f~^-1(q, qd, qdd; z)     (B, nq) [N·m]
+
+The model is self-describing: :meth:`ContextualDeLaN.to_payload` gives plain dicts and
+tensors (loadable with ``torch.load(..., weights_only=True)``) holding the config, the
+weights and the fitted normalisation (encoder input statistics, the per-joint residual-torque
+scale of the loss, the potential gain).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from cadelac.dynamics.delan import ResidualDeLaN
+from cadelac.dynamics.encoder import HistoryEncoder
+from cadelac.dynamics.mlp import ACTIVATIONS
+from cadelac.errors import ConfigError
+
+PAYLOAD_FORMAT = "cadelac.contextual_delan/1"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the model (defaults: the paper's Sec. IV-A and Table III).
+
+    Attributes:
+        nq: joints.
+        nz: context size.
+        n_history: history length n_h [samples], the samples before the current step.
+        hidden: hidden widths of both DeLaN MLPs.
+        activation: MLP activation.
+        eps: Cholesky diagonal offset (diag L >= eps, so H~ is positive definite).
+        lstm_hidden: units per LSTM layer.
+        lstm_layers: stacked LSTM layers.
+    """
+
+    nq: int = 7
+    nz: int = 10
+    n_history: int = 15
+    hidden: tuple[int, ...] = field(default=(30, 20))
+    activation: str = "tanh"
+    eps: float = 0.1
+    lstm_hidden: int = 10
+    lstm_layers: int = 5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(w) for w in self.hidden))
+        for name in ("nq", "nz", "n_history", "lstm_hidden", "lstm_layers"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"model.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ConfigError(f"model.hidden must be positive widths, got {self.hidden}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(
+                f"model.activation must be one of {ACTIVATIONS}, got {self.activation!r}"
+            )
+        if not float(self.eps) > 0.0:
+            raise ConfigError(f"model.eps must be > 0, got {self.eps}")
+
+    @property
+    def n_features(self) -> int:
+        """Features per history sample: [q, qd, tau_res]."""
+        return 3 * self.nq
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(
+                f"unknown model config keys {sorted(unknown)}; known: {sorted(known)}"
+            )
+        return cls(**d)
+
+
+class ContextualDeLaN(nn.Module):
+    """History encoder + residual DeLaN, trained jointly on the residual torque."""
+
+    tau_res_scale: Tensor
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = HistoryEncoder(
+            config.n_features, config.lstm_hidden, config.lstm_layers, config.nz
+        )
+        self.delan = ResidualDeLaN(
+            config.nq, config.nz, config.hidden, config.activation, config.eps
+        )
+        # Per-joint scale of tau_res [N·m]: the loss is normalised by it (joints weigh alike).
+        self.register_buffer("tau_res_scale", torch.ones(config.nq))
+
+    def encode(self, history: Tensor) -> Tensor:
+        """Context z (B, nz) from histories (B, n_h, 3 nq) of raw [q, qd, tau_res]."""
+        return self.encoder(history)
+
+    def forward(self, history: Tensor, q: Tensor, qd: Tensor, qdd: Tensor) -> Tensor:
+        """Residual torque (B, nq) [N·m] at (q, qd, qdd) given the preceding history."""
+        return self.delan(q, qd, qdd, self.encode(history))
+
+    def fit_normalization(
+        self, history_mean: Tensor, history_std: Tensor, tau_res_std: Tensor, floor: float = 1e-3
+    ) -> None:
+        """Set the data-dependent buffers from training statistics.
+
+        Args:
+            history_mean, history_std: per-feature statistics of [q, qd, tau_res], (3 nq,).
+            tau_res_std: per-joint std of the target residual torque (nq,) [N·m]; floored at
+                ``floor`` so a joint without residual does not blow up the normalised loss.
+            floor: minimal per-joint scale [N·m].
+        """
+        self.encoder.set_normalization(history_mean, history_std)
+        scale = torch.clamp(tau_res_std, min=floor)
+        self.tau_res_scale.copy_(scale)
+        # A unit-sized tanh potential has gradients O(1) [1/rad]: scale it to the torques.
+        self.delan.potential_scale.fill_(float(scale.max()))
+
+    # --- persistence ------------------------------------------------------------------------
+    def to_payload(self) -> dict[str, Any]:
+        """Plain dict (``weights_only``-safe): format tag, config and state dict."""
+        return {
+            "format": PAYLOAD_FORMAT,
+            "config": self.config.to_dict(),
+            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
+        }
+
+    @classmethod
+    def from_payload(cls, payload: dict[str, Any]) -> ContextualDeLaN:
+        if not isinstance(payload, dict) or payload.get("format") != PAYLOAD_FORMAT:
+            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise ConfigError(
+                f"not a CaDeLaN model payload (format {found!r}, want {PAYLOAD_FORMAT!r})"
+            )
+        model = cls(ModelConfig.from_dict(dict(payload["config"])))
+        model.load_state_dict(payload["state_dict"])
+        return model
