@@ -1,5 +1,6 @@
 """Closed-loop evaluation: scenarios, the policy interface, rollouts, metrics."""
 
+from cadelac.evaluate import mpc_policies as _mpc_policies  # noqa: F401  (registers MPC policies)
 from cadelac.evaluate.policy import (
     Policy,
     PolicyContext,

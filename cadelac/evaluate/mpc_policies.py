@@ -1,0 +1,124 @@
+"""The MPC controllers of :mod:`cadelac.control` as evaluation policies.
+
+``nominal``, ``ekf``, ``cadelac`` and ``oracle`` share one adapter; they differ in the
+prediction model and in what they tell about the residual torque they expect:
+
+* nominal: zero;
+* EKF-MPC: ``tau - tau_nom = -J^T F^`` (the model is ``H qdd + C qd + g = tau + J^T F``);
+* CaDeLaC: the DeLaN ``H~ qdd + c~ + g~`` at the context ``z_k`` used for that step;
+* oracle: ``RNEA_payload(q, qd, qdd) - RNEA_nominal(q, qd, qdd)`` with the true payload.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadelac.errors import ConfigError
+from cadelac.evaluate.policy import PolicyContext, PolicyStep, register_policy
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+
+
+class MPCPolicy:
+    """One adapter for every MPC controller (see the module docstring)."""
+
+    def __init__(self, name: str, context: PolicyContext) -> None:
+        from cadelac.control.registry import make_controller
+        from cadelac.control.settings import MPCSettings
+
+        self.name = name
+        self.nominal = context.nominal
+        self.dt = context.dt
+        options: dict[str, Any] = dict(context.options or {})
+        settings = MPCSettings(horizon=context.horizon, dt=context.dt, **options.get("mpc", {}))
+        self._payload = NO_PAYLOAD
+        self._oracle_model = self.nominal
+        self.context = None
+        self._residual = None
+        self._z = None
+        residual = None
+        if name == "cadelac":
+            if context.run_dir is None:
+                raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+            from cadelac.dynamics.casadi_export import export_residual
+            from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
+            from cadelac.online.context import ContextEstimator
+
+            model = load_model(Path(context.run_dir))
+            runtime = ContextEncoderRuntime(model)
+            residual = export_residual(model)
+            self._residual = residual.tau_res
+            self.context = ContextEstimator(
+                self.nominal,
+                runtime.encode,
+                runtime.n_history,
+                runtime.nz,
+                context.dt,
+                float(options.get("z_cutoff_hz", 2.0)),
+            )
+            self._z = np.zeros(runtime.nz)
+        self.controller = make_controller(
+            name,
+            self.nominal.spec,
+            settings=settings,
+            residual=residual,
+            payload=NO_PAYLOAD if name == "oracle" else None,
+            nominal=self.nominal,
+        )
+
+    def reset(self, q: np.ndarray, qd: np.ndarray) -> None:
+        self.controller.reset(q, qd)
+        if self.context is not None:
+            self.context.reset()
+
+    def act(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        qdd_ref: np.ndarray,
+        tau_prev: np.ndarray | None,
+    ) -> PolicyStep:
+        import time
+
+        t0 = time.perf_counter()
+        z = None
+        if self.context is not None:
+            z = self._z = self.context.update(q, qd, tau_prev)
+        if self.name == "ekf" and tau_prev is not None:
+            self.controller.set_applied_torque(tau_prev)  # type: ignore[attr-defined]
+        t_ctx = time.perf_counter() - t0
+        # The MPC takes one reference acceleration per interval (N), not per node (N + 1).
+        out = self.controller.step(q, qd, q_ref, qd_ref, z=z, qdd_ref=qdd_ref[:-1])
+        return PolicyStep(
+            tau=out.tau,
+            total_ms=1e3 * (out.t_total + t_ctx),
+            model_ms=1e3 * out.t_model,
+            status=out.status,
+            fallback=out.status != "ok",
+            iterations=out.qp_iterations,
+        )
+
+    def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        if self.name == "cadelac" and self._residual is not None:
+            return np.asarray(self._residual(q, qd, qdd, self._z)).ravel()
+        if self.name == "ekf":
+            est = getattr(self.controller, "estimate", None)
+            return np.zeros(self.nominal.nq) if est is None else -np.asarray(est.tau_ext)
+        if self.name == "oracle":
+            return self._oracle_model.rnea(q, qd, qdd) - self.nominal.rnea(q, qd, qdd)
+        return np.zeros(self.nominal.nq)
+
+    def set_true_payload(self, payload: Payload) -> None:
+        if self.name != "oracle" or payload == self._payload:
+            return
+        self._payload = payload
+        self._oracle_model = self.nominal.with_payload(payload)
+        self.controller.model.set_payload(payload)  # type: ignore[attr-defined]
+
+
+for _name in ("nominal", "ekf", "cadelac", "oracle"):
+    register_policy(_name)(lambda ctx, _n=_name: MPCPolicy(_n, ctx))
