@@ -11,7 +11,8 @@ QP data (non-finite iff any entry is), ``defect = max |x_{k+1} - F(x_k, u_k)|``.
 Shapes: X (nx, N+1) with X[:, 0] the measured state, U (nu, N), p (np,), X_ref (nx, N+1),
 A_ref (nu, N) reference accelerations [rad/s²], Q (nx,), R (nu,), tau_max (nu,) [N·m].
 The torque reference is
-``U_ref = w_ff · sat(ID(q_ref, qd_ref, A_ref; p))`` (w_ff = 0: the paper's ``||u||_R``).
+``U_ref = w_ff · sat(ID(q_ref, qd_ref, A_ref; p) - tau_ext)`` (w_ff = 0: the paper's
+``||u||_R``).
 
 Also built: ``rk4_stage(x, u, p) -> (x_next, A, B)`` (one interval, used by the EKF and the
 tests) and ``inverse_dynamics_h(Q, QD, QDD, p) -> TAU`` (the model's inverse dynamics on N
@@ -29,7 +30,7 @@ from cadelac.control.compiled import BuildInfo, BuildOptions, load_or_build, sou
 from cadelac.control.discretisation import rk4_stage_function
 from cadelac.control.ocp_qp import OcpQpLayout
 
-PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h", "ode_jacobian")
+PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h")
 
 #: The modules whose source determines the generated code (part of the cache key).
 GENERATOR_SOURCES = tuple(
@@ -85,7 +86,9 @@ def build_prep_functions(
 
     # Feed-forward torque reference u_ref = w_ff · sat(ID(q_ref, qd_ref, qdd_ref; p)).
     inv = fns.inverse_dynamics.map(N, "serial")
+    # The model is M qdd = u + tau_ext - n, so the input it needs is ID - tau_ext.
     tau_id = inv(Xr[nu:, :N], Xr[:nu, :N], Ar, ca.repmat(p, 1, N))
+    tau_id = tau_id - ca.repmat(p[ode.layout.tau_ext], 1, N)
     sat = ca.fmin(ca.fmax(tau_id, -ca.repmat(tmax, 1, N)), ca.repmat(tmax, 1, N))
     Ur = w_ff * sat
     mapped = stage.map(N, "openmp" if threads > 1 else "serial")
@@ -124,7 +127,7 @@ def build_prep_functions(
     stage_f = ca.Function(
         "rk4_stage", [xs, us, ps], list(stage(xs, us, ps)), ["x", "u", "p"], ["x_next", "A", "B"]
     )
-    return [prep, stage_f, inv_h, fns.ode_jacobian]
+    return [prep, stage_f, inv_h]
 
 
 def load_prep_functions(
