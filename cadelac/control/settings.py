@@ -48,8 +48,8 @@ class MPCSettings:
         tau_max: symmetric torque bound [N·m]; ``None`` = the robot spec's limits.
         torque_cost: ``"feedforward"`` penalises ``u - u_ref`` with ``u_ref`` the model's
             inverse dynamics of the reference; ``"absolute"`` penalises ``u`` (the paper's
-            Eq. (8) taken literally). See the README of this package for why feedforward is
-            the default.
+            Eq. (8) taken literally). :mod:`cadelac.control.mpc` says why feedforward is the
+            default (~50x lower tracking RMSE on the unloaded arm in the tests).
         integrator_steps: RK4 steps per interval.
         residual_sensitivity: ``"exact"`` RK4 sensitivities, or ``"frozen"``: the residual's
             Jacobian once per interval (values stay exact; ~3× cheaper residual).
