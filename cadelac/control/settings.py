@@ -51,8 +51,11 @@ class MPCSettings:
             Eq. (8) taken literally). :mod:`cadelac.control.mpc` says why feedforward is the
             default (~50x lower tracking RMSE on the unloaded arm in the tests).
         integrator_steps: RK4 steps per interval.
-        residual_sensitivity: ``"exact"`` RK4 sensitivities, or ``"frozen"``: the residual's
-            Jacobian once per interval (values stay exact; ~3× cheaper residual).
+        residual_sensitivity: ``"frozen"`` (default): the residual's Jacobian once per
+            interval, at its start, reused at the 4 RK4 points (values, hence the defects
+            and the RTI fixed point's feasibility, stay exact); 2.4x faster CaDeLaC steps
+            and, on a 300-step closed loop, torques within 8e-5 N·m of ``"exact"`` (the
+            exact RK4 sensitivities, checked against finite differences in the tests).
         first_iterations: SQP iterations on the first step after a reset (cold start).
         qp_mode, qp_max_iter, qp_tol: HPIPM's mode ("speed_abs", "speed", "balance",
             "robust"), iteration limit and residual tolerance (None: the mode's default;
@@ -70,7 +73,7 @@ class MPCSettings:
     tau_max: tuple[float, ...] | None = None
     torque_cost: TorqueCost = "feedforward"
     integrator_steps: int = 1
-    residual_sensitivity: ResidualSensitivity = "exact"
+    residual_sensitivity: ResidualSensitivity = "frozen"
     first_iterations: int = 3
     qp_mode: str = "speed"
     qp_max_iter: int = 50
