@@ -1,0 +1,67 @@
+"""``train``: the library entry point behind ``cadelac train`` (and the demo).
+
+Resolves a :class:`~cadelac.training.TrainConfig` from a preset, an optional YAML file and
+flags, and runs :func:`cadelac.training.train`. The implementation lives in
+:mod:`cadelac.training`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from cadelac.training import (
+    PRESETS,
+    TrainCallbacks,
+    TrainConfig,
+    TrainingDivergedError,
+    TrainResult,
+    resolve_config,
+    train,
+)
+
+__all__ = [
+    "PRESETS",
+    "TrainConfig",
+    "TrainResult",
+    "TrainingDivergedError",
+    "resolve_config",
+    "train",
+    "train_from_cli",
+]
+
+
+def train_from_cli(
+    data: str | os.PathLike[str],
+    run: str | os.PathLike[str],
+    preset: str = "paper",
+    epochs: int | None = None,
+    config: dict[str, Any] | None = None,
+    resume: bool = False,
+    callbacks: TrainCallbacks | None = None,
+) -> TrainResult:
+    """Resolve the config (preset < ``config`` mapping < ``epochs``) and train.
+
+    Args:
+        data: collected HDF5 dataset.
+        run: run directory to create (or resume).
+        preset: ``"paper"``, ``"quick"`` or ``"smoke"``.
+        epochs: overrides the preset's epoch count.
+        config: overrides as a nested mapping (the contents of ``--config FILE``).
+        resume: continue the run in ``run`` from its last checkpoint; its stored config is
+            then the base (``preset`` is ignored) and ``config``/``epochs`` apply on top.
+    """
+    if resume and (Path(run) / "config.yaml").is_file():
+        # The stored config is the base of a resumed run, whatever the preset says.
+        from cadelac.io.rundir import RunDir
+        from cadelac.training.config import merge_config
+
+        stored = RunDir.open(run).stored_config()
+        merged = merge_config(stored, dict(config or {}))
+        if epochs is not None:
+            merged["epochs"] = int(epochs)
+        cfg = TrainConfig.from_dict(merged)
+    else:
+        cfg = resolve_config(preset, config, epochs)
+    return train(Path(data), Path(run), cfg, resume=resume, callbacks=callbacks)

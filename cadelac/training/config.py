@@ -1,0 +1,162 @@
+"""Training configuration and its presets (defaults: the paper's Table III).
+
+A config is resolved in layers: preset → ``--config FILE`` (a YAML mapping with any of the
+keys below, nested ``model:`` and ``noise:``) → ``--epochs``. The resolved config is what the
+run directory stores, so a run can be repeated from it alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from cadelac.dynamics.model import ModelConfig
+from cadelac.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Per-joint variances of the artificial noise of the paper's Table III.
+
+    How each is applied (see :mod:`cadelac.training.noise` for why):
+
+    * ``var_qd`` [rad²/s²]: the DeLaN's qd input and the qd entries of the history window.
+    * ``var_qdd`` [rad²/s⁴]: the DeLaN's qdd input.
+    * ``var_tau`` [N²·m²]: the target tau_res = tau - tau_nom (torque-sensor noise enters the
+      target one-to-one through tau).
+    * ``var_tau_res`` [N²·m²]: the tau_res entries of the history window (measured online
+      from noisy tau and finite-difference qdd, hence larger than ``var_tau``).
+
+    Attributes:
+        enabled: switch all noise off (e.g. for ablations).
+    """
+
+    enabled: bool = True
+    var_qd: tuple[float, ...] = (1e-3,) * 7
+    var_qdd: tuple[float, ...] = (0.05, 0.05, 0.15, 0.03, 0.15, 0.25, 0.65)
+    var_tau: tuple[float, ...] = (0.5, 0.1, 0.5, 0.3, 0.01, 0.01, 0.01)
+    var_tau_res: tuple[float, ...] = (1.0, 0.5, 1.0, 0.4, 0.02, 0.03, 0.02)
+
+    def __post_init__(self) -> None:
+        for name in ("var_qd", "var_qdd", "var_tau", "var_tau_res"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if any(not x >= 0.0 for x in v):
+                raise ConfigError(f"noise.{name} must be variances >= 0, got {v}")
+            object.__setattr__(self, name, v)
+
+    def check_joints(self, nq: int) -> None:
+        for name in ("var_qd", "var_qdd", "var_tau", "var_tau_res"):
+            if len(getattr(self, name)) != nq:
+                raise ConfigError(
+                    f"noise.{name} has {len(getattr(self, name))} entries, the model {nq} joints"
+                )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run.
+
+    Attributes:
+        model: network sizes.
+        noise: input/target noise augmentation.
+        epochs: passes over the training windows.
+        batch_size: windows per Adam step.
+        lr: Adam step size.
+        seed: seeds the initial weights, the shuffling and the noise (per epoch and batch,
+            so a resumed run draws exactly what an uninterrupted one would).
+        device: ``"auto"`` (CUDA when present, else CPU), ``"cpu"`` or ``"cuda"``.
+        threads: CPU threads for torch (intra-op).
+        val_batch_size: windows per validation forward pass.
+        max_train_windows: use at most this many training windows (0: all), for smoke runs.
+    """
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    epochs: int = 3000
+    batch_size: int = 1024
+    lr: float = 5e-4
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 2
+    val_batch_size: int = 8192
+    max_train_windows: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "threads", "val_batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not float(self.lr) > 0.0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        if int(self.max_train_windows) < 0:
+            raise ConfigError(f"max_train_windows must be >= 0, got {self.max_train_windows}")
+        self.noise.check_joints(self.model.nq)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        d["noise"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["noise"].items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(
+                f"unknown training config keys {sorted(unknown)}; known: {sorted(known)}"
+            )
+        d = dict(d)
+        if "model" in d:
+            d["model"] = ModelConfig.from_dict(dict(d["model"]))
+        if "noise" in d:
+            noise = dict(d["noise"])
+            nknown = {f.name for f in dataclasses.fields(NoiseConfig)}
+            if set(noise) - nknown:
+                raise ConfigError(
+                    f"unknown noise keys {sorted(set(noise) - nknown)}; known: {sorted(nknown)}"
+                )
+            d["noise"] = NoiseConfig(**noise)
+        try:
+            return cls(**d)
+        except TypeError as e:
+            raise ConfigError(f"invalid training config: {e}") from e
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's Table III: 3000 epochs of batch 1024 at lr 5e-4 (GPU-sized).
+    "paper": {"epochs": 3000},
+    # CPU-sized: the paper's architecture and noise, a few minutes on 2 cores for ~30 envs.
+    # A larger step compensates for the ~100x fewer updates than the paper's schedule.
+    "quick": {"epochs": 40, "lr": 3e-3},
+    # Seconds: CI smoke runs of the CLI and the demo.
+    "smoke": {"epochs": 2, "max_train_windows": 4096},
+}
+
+
+def merge_config(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = (
+            merge_config(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
+    return out
+
+
+def resolve_config(
+    preset: str = "paper", overrides: dict[str, Any] | None = None, epochs: int | None = None
+) -> TrainConfig:
+    """Preset, then a mapping of overrides (e.g. a YAML file), then ``epochs``.
+
+    Raises:
+        ConfigError: unknown preset or keys, invalid values.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    d = merge_config(TrainConfig().to_dict(), PRESETS[preset])
+    d = merge_config(d, dict(overrides or {}))
+    if epochs is not None:
+        d["epochs"] = int(epochs)
+    return TrainConfig.from_dict(d)

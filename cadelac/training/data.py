@@ -1,0 +1,151 @@
+"""Training windows from an HDF5 dataset: (history, q, qd, qdd, tau_res) per sample.
+
+Sample k of an episode is usable when the n_h samples before it lie in the same episode
+(k >= n_h): its history is rows ``k - n_h .. k - 1`` of ``[q, qd, tau_res]``, the controller's
+view at step k (Algorithm 2). Windows never cross an episode boundary. Arrays live on the
+training device once; a batch is an index gather, so no data loader is needed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from cadelac.errors import DatasetError
+from cadelac.io.dataset import SCHEMA_VERSION, open_dataset
+
+FIELDS = ("q", "qd", "qdd", "tau_res")
+
+
+@dataclass(frozen=True)
+class WindowBatch:
+    """A batch of training windows (B = batch size, n_h history length, nq joints)."""
+
+    history: Tensor  # (B, n_h, 3 nq): [q, qd, tau_res] before the current step
+    q: Tensor  # (B, nq) [rad]
+    qd: Tensor  # (B, nq) [rad/s]
+    qdd: Tensor  # (B, nq) [rad/s²]
+    tau_res: Tensor  # (B, nq) [N·m], the target
+
+
+class WindowSet:
+    """All windows of one split, on one device.
+
+    Args:
+        features: (N, 3 nq) rows ``[q, qd, tau_res]``.
+        qdd: (N, nq).
+        targets: (k,) int64 rows that have a full history in their episode.
+        n_history: history length n_h.
+    """
+
+    def __init__(self, features: Tensor, qdd: Tensor, targets: Tensor, n_history: int) -> None:
+        self.features, self.qdd, self.targets = features, qdd, targets
+        self.n_history = n_history
+        self.nq = qdd.shape[1]
+        self._offsets = torch.arange(-n_history, 0, device=features.device)
+
+    def __len__(self) -> int:
+        return int(self.targets.numel())
+
+    def to(self, device: torch.device) -> WindowSet:
+        return WindowSet(
+            self.features.to(device), self.qdd.to(device), self.targets.to(device), self.n_history
+        )
+
+    def subset(self, n: int) -> WindowSet:
+        """The first ``n`` windows (deterministic)."""
+        return WindowSet(self.features, self.qdd, self.targets[:n], self.n_history)
+
+    def batch(self, rows: Tensor) -> WindowBatch:
+        """Gather the windows whose *target rows* are ``rows`` (B,)."""
+        nq = self.nq
+        hist_rows = rows.unsqueeze(1) + self._offsets  # (B, n_h)
+        history = self.features.index_select(0, hist_rows.reshape(-1)).view(
+            rows.numel(), self.n_history, 3 * nq
+        )
+        now = self.features.index_select(0, rows)
+        return WindowBatch(
+            history,
+            now[:, :nq],
+            now[:, nq : 2 * nq],
+            self.qdd.index_select(0, rows),
+            now[:, 2 * nq :],
+        )
+
+    def history_statistics(self) -> tuple[Tensor, Tensor]:
+        """Per-feature mean and std over the rows the histories use, each (3 nq,)."""
+        return self.features.mean(0), self.features.std(0)
+
+    def target_rms(self) -> Tensor:
+        """Per-joint RMS of the target residual torque over the windows (nq,) [N·m]."""
+        target = self.features.index_select(0, self.targets)[:, 2 * self.nq :]
+        return target.square().mean(0).sqrt()
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Train and validation windows with the dataset's identity."""
+
+    train: WindowSet
+    val: WindowSet
+    nq: int
+    joint_names: tuple[str, ...]
+    train_envs: tuple[int, ...]
+    val_envs: tuple[int, ...]
+
+
+def _windows(
+    path: str | os.PathLike[str], split: Literal["train", "val"], n_history: int
+) -> WindowSet:
+    with open_dataset(path) as ds:
+        ep = ds.load_arrays(FIELDS, split, dtype=np.float32)
+    a = ep.arrays
+    features = torch.from_numpy(np.concatenate([a["q"], a["qd"], a["tau_res"]], axis=1))
+    parts = [
+        np.arange(s + n_history, e, dtype=np.int64)
+        for s, e in zip(ep.offsets[:-1], ep.offsets[1:], strict=True)
+        if e - s > n_history
+    ]
+    targets = torch.from_numpy(np.concatenate(parts) if parts else np.empty(0, dtype=np.int64))
+    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history)
+
+
+def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) -> TrainingData:
+    """Read the train/val windows of a collected dataset and check it fits the model.
+
+    Raises:
+        DatasetError: not a dataset, wrong schema version, joint count different from the
+            model's, no split, or a split without any full window.
+    """
+    with open_dataset(path) as ds:
+        attrs = ds.attrs
+        if attrs.schema_version != SCHEMA_VERSION:
+            raise DatasetError(
+                f"{path}: schema version {attrs.schema_version}, training reads version "
+                f"{SCHEMA_VERSION}; re-collect it with this cadelac"
+            )
+        if attrs.kind != "dataset":
+            raise DatasetError(f"{path}: is a '{attrs.kind}', train on a collected dataset")
+        if attrs.nq != nq:
+            raise DatasetError(
+                f"{path}: holds {attrs.nq} joints ({', '.join(attrs.joint_names)}), the model "
+                f"has nq = {nq}; set model.nq or use a dataset of the same arm"
+            )
+        if not ds.has_split:
+            raise DatasetError(f"{path}: has no train/val split of environments")
+        train_envs = tuple(int(e) for e in ds.train_envs)
+        val_envs = tuple(int(e) for e in ds.val_envs)
+    if not val_envs:
+        raise DatasetError(f"{path}: no validation environments; collect with a val fraction > 0")
+    train, val = _windows(path, "train", n_history), _windows(path, "val", n_history)
+    for name, ws in (("train", train), ("val", val)):
+        if len(ws) == 0:
+            raise DatasetError(
+                f"{path}: the {name} split has no episode longer than n_h = {n_history}"
+            )
+    return TrainingData(train, val, nq, tuple(attrs.joint_names), train_envs, val_envs)

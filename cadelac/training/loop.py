@@ -1,0 +1,426 @@
+"""Joint training of the history encoder and the residual DeLaN (the paper's Algorithm 1).
+
+    z = E(history),   loss = mean_{b, j} ((f~^-1(q, qd, qdd; z)_j - tau_res_j) / s_j)²
+
+with ``s_j`` the per-joint RMS of the training residual torque, so that the wrist joints
+(residuals of 0.1 N·m) weigh as much as the shoulder (tens of N·m). Adam, one step per batch,
+validation on the held-out environments after every epoch.
+
+Reliability:
+
+* every epoch ends with a checkpoint (``last``; ``best`` when the validation loss improved),
+  holding the model, Adam's state and the position in the schedule;
+* shuffling and noise are drawn from generators seeded by (seed, epoch, batch), so
+  ``--resume`` from any checkpoint, even one written mid-epoch by Ctrl-C, continues with
+  exactly the draws of an uninterrupted run;
+* a NaN/inf loss stops the run with :class:`TrainingDivergedError`, without overwriting the
+  last good checkpoint;
+* Ctrl-C (SIGINT) finishes the current batch, saves a checkpoint and raises
+  ``KeyboardInterrupt``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from cadelac.dynamics.model import ContextualDeLaN
+from cadelac.dynamics.runtime import MODEL_KEY
+from cadelac.errors import CadelacError, ConfigError
+from cadelac.io.dataset import dataset_fingerprint
+from cadelac.io.rundir import RunDir, diff_configs
+from cadelac.training.config import TrainConfig
+from cadelac.training.data import TrainingData, WindowSet, load_training_data
+from cadelac.training.noise import NoiseAugmenter
+
+RESULTS_FILE = "train_results.json"
+LOSS_CURVE_FILE = "loss_curve.png"
+# Config keys that may change when a run is resumed (extending the schedule, other hardware).
+RESUMABLE_KEYS = frozenset({"epochs", "device", "threads", "val_batch_size"})
+
+
+class TrainingDivergedError(CadelacError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+@dataclass(frozen=True)
+class EpochStats:
+    """What one epoch produced (one row of ``metrics.csv``)."""
+
+    epoch: int  # 1-based count of completed epochs
+    train_loss: float  # mean normalised loss over the epoch's batches (with noise)
+    val_loss: float  # normalised loss on the validation envs (no noise)
+    val_rmse: tuple[float, ...]  # per-joint residual-torque RMSE on validation [N·m]
+    samples_per_s: float
+    seconds: float
+    best: bool
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """The outcome of a run, also written as ``train_results.json``."""
+
+    run_dir: Path
+    epochs: int
+    best_epoch: int
+    best_val_loss: float
+    joint_names: tuple[str, ...]
+    val_rmse_model: tuple[float, ...]  # [N·m], best checkpoint, validation envs
+    val_rmse_nominal: tuple[float, ...]  # [N·m], the nominal model predicts tau_res = 0
+    samples_per_s: float
+    device: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rmse_ratio(self) -> tuple[float, ...]:
+        return tuple(
+            m / n if n > 0 else float("nan")
+            for m, n in zip(self.val_rmse_model, self.val_rmse_nominal, strict=True)
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "run_dir": str(self.run_dir),
+            "epochs": self.epochs,
+            "best_epoch": self.best_epoch,
+            "best_val_loss": self.best_val_loss,
+            "joint_names": list(self.joint_names),
+            "val_rmse_model": list(self.val_rmse_model),
+            "val_rmse_nominal": list(self.val_rmse_nominal),
+            "rmse_ratio": list(self.rmse_ratio),
+            "samples_per_s": self.samples_per_s,
+            "device": self.device,
+            **self.extra,
+        }
+
+
+class TrainCallbacks(Protocol):
+    """Progress reporting (the CLI renders it; the library prints nothing)."""
+
+    def on_start(self, epochs: int, start_epoch: int, batches_per_epoch: int) -> None: ...
+
+    def on_batch(self, epoch: int, batch: int, loss: float, samples_per_s: float) -> None: ...
+
+    def on_epoch(self, stats: EpochStats) -> None: ...
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"``: CUDA when available, else CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' requested but no CUDA device is available")
+    return torch.device(name)
+
+
+def stream_seed(seed: int, epoch: int, batch: int = -1) -> int:
+    """A seed for the draws of (epoch, batch); distinct streams for distinct triples."""
+    x = (seed * 0x9E3779B1 + (epoch + 1) * 0x85EBCA77 + (batch + 2) * 0xC2B2AE3D) & (2**63 - 1)
+    return x ^ (x >> 29)
+
+
+def normalised_loss(pred: Tensor, target: Tensor, scale: Tensor) -> Tensor:
+    """``mean(((pred - target) / scale)²)`` over batch and joints."""
+    return ((pred - target) / scale).square().mean()
+
+
+@torch.no_grad()
+def evaluate(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> tuple[float, Tensor]:
+    """Normalised loss and per-joint RMSE (nq,) [N·m] over all windows, without noise."""
+    model.eval()
+    sq = torch.zeros(windows.nq, dtype=torch.float64, device=windows.targets.device)
+    for a in range(0, len(windows), batch_size):
+        b = windows.batch(windows.targets[a : a + batch_size])
+        err = model(b.history, b.q, b.qd, b.qdd) - b.tau_res
+        sq += err.double().square().sum(0)
+    model.train()
+    mse = sq / max(len(windows), 1)
+    loss = float((mse / model.tau_res_scale.double().square()).mean())
+    return loss, mse.sqrt().cpu()
+
+
+def nominal_rmse(windows: WindowSet) -> Tensor:
+    """Per-joint RMSE (nq,) [N·m] of the nominal model, which predicts zero residual."""
+    return windows.target_rms().double().cpu()
+
+
+@contextlib.contextmanager
+def _sigint_flag() -> Iterator[list[bool]]:
+    """Turn SIGINT into a flag checked between batches (a half-applied Adam step is never
+    saved); outside the main thread nothing is installed."""
+    flag = [False]
+
+    def handler(signum: int, frame: object) -> None:
+        flag[0] = True
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield flag
+        return
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _state(
+    model: ContextualDeLaN,
+    opt: torch.optim.Optimizer,
+    epoch: int,
+    batch: int,
+    best: tuple[float, int],
+    partial: tuple[float, int],
+    config: TrainConfig,
+) -> dict[str, Any]:
+    return {
+        MODEL_KEY: model.to_payload(),
+        "optimizer": opt.state_dict(),
+        "epoch": epoch,  # completed epochs
+        "batch": batch,  # next batch of epoch `epoch` (0 at an epoch boundary)
+        "best_val_loss": best[0],
+        "best_epoch": best[1],
+        "partial_loss_sum": partial[0],
+        "partial_batches": partial[1],
+        "train_config": config.to_dict(),
+    }
+
+
+def _open_run(
+    run: Path, config: TrainConfig, resume: bool, extra: dict[str, Any]
+) -> tuple[RunDir, dict[str, Any] | None]:
+    if not resume:
+        return RunDir.create(run, config.to_dict(), seed=config.seed, extra=extra), None
+    rd = RunDir.create(run, config.to_dict(), resume=True, seed=config.seed, extra=extra)
+    differ = [
+        k for k in diff_configs(rd.stored_config(), config.to_dict()) if k not in RESUMABLE_KEYS
+    ]
+    if differ:
+        raise ConfigError(
+            f"cannot resume {run}: the config differs from the stored one in {', '.join(differ)} "
+            f"(only {', '.join(sorted(RESUMABLE_KEYS))} may change)"
+        )
+    stored_fp = rd.meta().get("extra", {}).get("dataset_fingerprint")
+    if stored_fp is not None and stored_fp != extra["dataset_fingerprint"]:
+        raise ConfigError(
+            f"cannot resume {run}: it was trained on another dataset (fingerprint differs)"
+        )
+    return rd, rd.load_checkpoint("last")
+
+
+def train(
+    data_path: str | os.PathLike[str],
+    run: str | os.PathLike[str],
+    config: TrainConfig,
+    *,
+    resume: bool = False,
+    callbacks: TrainCallbacks | None = None,
+) -> TrainResult:
+    """Train a context-aware residual DeLaN on ``data_path`` into the run directory ``run``.
+
+    Raises:
+        RunDirError: ``run`` exists (without ``resume``) or is not a run (with it).
+        DatasetError: the dataset does not fit the model (joints, schema, split).
+        ConfigError: a resumed run with a different config or dataset.
+        TrainingDivergedError: NaN/inf loss.
+        KeyboardInterrupt: after saving a checkpoint on Ctrl-C.
+    """
+    run = Path(run)
+    device = resolve_device(config.device)
+    if device.type == "cpu":
+        torch.set_num_threads(config.threads)
+    mc = config.model
+    data: TrainingData = load_training_data(data_path, mc.nq, mc.n_history)
+    extra = {
+        "dataset": str(Path(data_path).resolve()),
+        "dataset_fingerprint": dataset_fingerprint(data_path),
+        "train_envs": list(data.train_envs),
+        "val_envs": list(data.val_envs),
+        "device": str(device),
+    }
+    rd, state = _open_run(run, config, resume, extra)
+
+    torch.manual_seed(config.seed)
+    model = ContextualDeLaN(mc)
+    mean, std = data.train.history_statistics()
+    model.fit_normalization(mean, std, data.train.target_rms())
+    train_set = (
+        data.train.subset(config.max_train_windows) if config.max_train_windows else data.train
+    )
+    train_set, val_set = train_set.to(device), data.val.to(device)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    start_epoch, start_batch = 0, 0
+    best = (math.inf, 0)
+    partial = (0.0, 0)
+    if state is not None:
+        model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
+        opt.load_state_dict(state["optimizer"])
+        start_epoch, start_batch = int(state["epoch"]), int(state["batch"])
+        best = (float(state["best_val_loss"]), int(state["best_epoch"]))
+        partial = (float(state["partial_loss_sum"]), int(state["partial_batches"]))
+
+    augment = NoiseAugmenter(config.noise, device, torch.float32)
+    n, B = len(train_set), config.batch_size
+    n_batches = math.ceil(n / B)
+    noise_gen = torch.Generator(device=device)
+    if callbacks:
+        callbacks.on_start(config.epochs, start_epoch, n_batches)
+    rates: list[float] = []
+    with _sigint_flag() as stop:
+        for epoch in range(start_epoch, config.epochs):
+            t0 = time.perf_counter()
+            perm = torch.randperm(
+                n, generator=torch.Generator().manual_seed(stream_seed(config.seed, epoch))
+            )
+            rows_all = train_set.targets[perm.to(device)]
+            loss_sum, done = partial if epoch == start_epoch else (0.0, 0)
+            first = start_batch if epoch == start_epoch else 0
+            samples = 0
+            for b in range(first, n_batches):
+                noise_gen.manual_seed(stream_seed(config.seed, epoch, b))
+                batch = augment(train_set.batch(rows_all[b * B : (b + 1) * B]), noise_gen)
+                opt.zero_grad(set_to_none=True)
+                pred = model(batch.history, batch.q, batch.qd, batch.qdd)
+                loss = normalised_loss(pred, batch.tau_res, model.tau_res_scale)
+                value = float(loss.detach())
+                if not math.isfinite(value):
+                    last_path = rd.checkpoint_dir / "last.pt"
+                    raise TrainingDivergedError(
+                        f"loss is {value} at epoch {epoch + 1}, batch {b + 1}/{n_batches}; "
+                        f"training stopped, the last good checkpoint is {last_path}. "
+                        "Lower lr or check the dataset for outliers."
+                    )
+                loss.backward()
+                opt.step()
+                loss_sum, done = loss_sum + value, done + 1
+                samples += batch.q.shape[0]
+                rate = samples / max(time.perf_counter() - t0, 1e-9)
+                if callbacks:
+                    callbacks.on_batch(epoch, b, value, rate)
+                if stop[0]:
+                    next_batch = b + 1
+                    if next_batch == n_batches:  # finished the epoch's steps: still validate
+                        break
+                    rd.save_checkpoint(
+                        _state(model, opt, epoch, next_batch, best, (loss_sum, done), config),
+                        epoch,
+                        best=False,
+                    )
+                    raise KeyboardInterrupt(
+                        f"interrupted at epoch {epoch + 1}, batch {next_batch}; checkpoint saved, "
+                        "continue with --resume"
+                    )
+            train_seconds = time.perf_counter() - t0
+            rates.append(samples / max(train_seconds, 1e-9))
+            val_loss, val_rmse = evaluate(model, val_set, config.val_batch_size)
+            is_best = val_loss < best[0]
+            if is_best:
+                best = (val_loss, epoch + 1)
+            rd.save_checkpoint(
+                _state(model, opt, epoch + 1, 0, best, (0.0, 0), config), epoch + 1, best=is_best
+            )
+            stats = EpochStats(
+                epoch + 1,
+                loss_sum / max(done, 1),
+                val_loss,
+                tuple(float(x) for x in val_rmse),
+                rates[-1],
+                time.perf_counter() - t0,
+                is_best,
+            )
+            rd.append_metrics(_metrics_row(stats, data.joint_names))
+            if callbacks:
+                callbacks.on_epoch(stats)
+            if stop[0]:
+                raise KeyboardInterrupt(
+                    f"interrupted after epoch {epoch + 1}; checkpoint saved, continue with --resume"
+                )
+    return _finish(rd, model, data, val_set, config, device, rates)
+
+
+def _metrics_row(s: EpochStats, joints: tuple[str, ...]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "epoch": s.epoch,
+        "train_loss": s.train_loss,
+        "val_loss": s.val_loss,
+    }
+    row |= {f"val_rmse_{j}": r for j, r in zip(joints, s.val_rmse, strict=True)}
+    row |= {
+        "samples_per_s": round(s.samples_per_s, 1),
+        "seconds": round(s.seconds, 3),
+        "best": int(s.best),
+    }
+    return row
+
+
+def _finish(
+    rd: RunDir,
+    model: ContextualDeLaN,
+    data: TrainingData,
+    val_set: WindowSet,
+    config: TrainConfig,
+    device: torch.device,
+    rates: list[float],
+) -> TrainResult:
+    state = rd.load_checkpoint("best", map_location=str(device))
+    model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
+    _, rmse = evaluate(model, val_set, config.val_batch_size)
+    nominal = nominal_rmse(val_set)
+    metrics = rd.read_metrics()
+    result = TrainResult(
+        run_dir=rd.path,
+        epochs=int(metrics[-1]["epoch"]) if metrics else 0,
+        best_epoch=int(state["best_epoch"]),
+        best_val_loss=float(state["best_val_loss"]),
+        joint_names=data.joint_names,
+        val_rmse_model=tuple(float(x) for x in rmse),
+        val_rmse_nominal=tuple(float(x) for x in nominal),
+        samples_per_s=float(np.median([float(r["samples_per_s"]) for r in metrics]))
+        if metrics
+        else 0.0,
+        device=str(device),
+        extra={"val_envs": list(data.val_envs), "train_envs": list(data.train_envs)},
+    )
+    rd.write_json(RESULTS_FILE, result.to_json())
+    plot_loss_curve(metrics, rd.path / LOSS_CURVE_FILE)
+    return result
+
+
+def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
+    """Train and validation loss per epoch (log scale) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [int(r["epoch"]) for r in metrics]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, label in (("train_loss", "train (with noise)"), ("val_loss", "validation envs")):
+        ax.plot(
+            epochs,
+            [float(r[key]) for r in metrics],
+            label=label,
+            marker="." if len(epochs) < 30 else None,
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("normalised residual-torque MSE")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -1,0 +1,316 @@
+"""Training: windows, noise, the loop's run directory, determinism, resume, failure modes, CLI.
+
+The dataset is synthetic but physical: the residual of a point-mass payload on the Panda,
+``tau_res = RNEA_payload(q, qd, qdd) - RNEA_nominal(q, qd, qdd)``, along sinusoids. The
+model is shrunk (``TINY``) so that every run takes well under a second.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from typer.testing import CliRunner
+
+from cadelac.dynamics import export_residual, load_model
+from cadelac.errors import ConfigError, DatasetError, RunDirError
+from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
+from cadelac.robot import NominalModel, Payload
+from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
+from cadelac.training import loop as loop_module
+from cadelac.training.data import WindowBatch, load_training_data
+from cadelac.training.noise import NoiseAugmenter
+
+TINY: dict[str, Any] = {
+    "model": {"hidden": [8], "nz": 2, "lstm_hidden": 4, "lstm_layers": 1, "n_history": 5},
+    "batch_size": 64,
+    "epochs": 2,
+    "lr": 3e-3,
+    "threads": 1,
+}
+T = 40
+
+
+def _episode(nominal: NominalModel, env: int, traj: int, payload: Payload) -> EpisodeRecord:
+    rng = np.random.default_rng(100 * env + traj)
+    t = 0.02 * np.arange(T)
+    a, w, phi = rng.uniform(0.1, 0.4, 7), rng.uniform(1, 3, 7), rng.uniform(0, 6, 7)
+    arg = w * t[:, None] + phi
+    q = nominal.spec.q0 + a * np.sin(arg)
+    qd, qdd = a * w * np.cos(arg), -a * w**2 * np.sin(arg)
+    tau_nom = nominal.rnea_batch(q, qd, qdd)
+    tau = nominal.with_payload(payload).rnea_batch(q, qd, qdd)
+    arrays = {
+        "q": q,
+        "qd": qd,
+        "qdd": qdd,
+        "qdd_true": qdd,
+        "tau": tau,
+        "tau_nom": tau_nom,
+        "tau_res": tau - tau_nom,
+        "q_ref": q,
+        "qd_ref": qd,
+        "qdd_ref": qdd,
+    }
+    assert set(arrays) == set(REQUIRED_ARRAYS)
+    return EpisodeRecord(
+        env_id=env,
+        traj_id=traj,
+        payload_mass=payload.mass,
+        payload_com=payload.com_array,
+        seed=traj,
+        q0=q[0],
+        t=t,
+        coeff_a=np.zeros((5, 7)),
+        coeff_b=np.zeros((5, 7)),
+        **arrays,
+    )
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory, panda_nominal: NominalModel) -> Path:
+    path = tmp_path_factory.mktemp("data") / "payloads.h5"
+    attrs = DatasetAttrs(
+        robot="panda", dt=0.02, joint_names=panda_nominal.spec.joint_names, config={}, seed=0
+    )
+    b = DatasetBuilder(path, attrs)
+    payloads = {0: Payload(), 1: Payload(1.0, (0.0, 0.0, 0.05)), 2: Payload(2.0, (0.05, 0, 0.1))}
+    payloads[3] = Payload(1.5, (0.0, 0.05, 0.08))
+    for env, p in payloads.items():
+        b.write_env(env, [_episode(panda_nominal, env, k, p) for k in range(2)])
+    return b.finalize([0, 1, 2], [3])
+
+
+def _cfg(**kw: Any):
+    return resolve_config("quick", TINY | kw)
+
+
+def _weights(run: Path, which: str = "last") -> dict[str, torch.Tensor]:
+    return load_model(run, which).state_dict()
+
+
+def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+# --------------------------------------------------------------------------- data and noise
+
+
+def test_history_windows_are_the_samples_before_and_stay_in_episodes(dataset: Path) -> None:
+    data = load_training_data(dataset, nq=7, n_history=5)
+    ws = data.train
+    assert len(ws) == 6 * (T - 5)  # 3 train envs x 2 episodes, first n_h samples have no history
+    b = ws.batch(ws.targets)
+    rows = ws.targets
+    torch.testing.assert_close(b.history[:, -1], ws.features[rows - 1])
+    torch.testing.assert_close(b.history[:, 0], ws.features[rows - 5])
+    torch.testing.assert_close(b.q, ws.features[rows, :7])
+    torch.testing.assert_close(b.tau_res, ws.features[rows, 14:])
+    # No window reaches back into the previous episode (rows 0..T-1 form episode 0).
+    episode = torch.div(rows - 5, T, rounding_mode="floor")
+    assert torch.equal(episode, torch.div(rows, T, rounding_mode="floor"))
+    assert data.val_envs == (3,) and 0 in data.train_envs
+
+
+def test_dataset_that_does_not_fit_the_model_is_refused(dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="joints"):
+        load_training_data(dataset, nq=6, n_history=5)
+    with pytest.raises(DatasetError, match="n_h"):
+        load_training_data(dataset, nq=7, n_history=T)
+    bogus = tmp_path / "x.h5"
+    bogus.write_bytes(b"not hdf5")
+    with pytest.raises(DatasetError):
+        load_training_data(bogus, nq=7, n_history=5)
+
+
+def test_noise_has_the_configured_variances_where_documented() -> None:
+    cfg = NoiseConfig()
+    aug = NoiseAugmenter(cfg, torch.device("cpu"), torch.float64)
+    B = 20000
+    zero = torch.zeros(B, 7, dtype=torch.float64)
+    clean = WindowBatch(torch.zeros(B, 3, 21, dtype=torch.float64), zero, zero, zero, zero)
+    noisy = aug(clean, torch.Generator().manual_seed(0))
+    assert torch.equal(noisy.q, clean.q)
+    for got, var in (
+        (noisy.qd, cfg.var_qd),
+        (noisy.qdd, cfg.var_qdd),
+        (noisy.tau_res, cfg.var_tau),
+        (noisy.history[:, :, 7:14].reshape(-1, 7), cfg.var_qd),
+        (noisy.history[:, :, 14:].reshape(-1, 7), cfg.var_tau_res),
+    ):
+        np.testing.assert_allclose(got.var(0).numpy(), var, rtol=0.05)
+    assert torch.equal(noisy.history[:, :, :7], clean.history[:, :, :7])
+    off = NoiseAugmenter(NoiseConfig(enabled=False), torch.device("cpu"), torch.float64)
+    assert off(clean, torch.Generator()) is clean
+
+
+def test_config_layers_and_validation() -> None:
+    cfg = resolve_config("paper")
+    assert (cfg.epochs, cfg.batch_size, cfg.lr, cfg.model.n_history, cfg.model.eps) == (
+        3000,
+        1024,
+        5e-4,
+        15,
+        0.1,
+    )
+    assert cfg.model.hidden == (30, 20) and (cfg.model.lstm_layers, cfg.model.lstm_hidden) == (
+        5,
+        10,
+    )
+    assert resolve_config("quick", {"lr": 1e-3}, epochs=7).epochs == 7
+    with pytest.raises(ConfigError, match="preset"):
+        resolve_config("fast")
+    with pytest.raises(ConfigError, match="unknown"):
+        resolve_config("quick", {"learning_rate": 1.0})
+    with pytest.raises(ConfigError, match="entries"):
+        resolve_config("quick", {"model": {"nq": 6}})
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def test_run_directory_contents(dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = train(dataset, run, _cfg())
+    for name in ("config.yaml", "meta.json", "metrics.csv", "loss_curve.png", "train_results.json"):
+        assert (run / name).is_file(), name
+    assert (run / "loss_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    stored = yaml.safe_load((run / "config.yaml").read_text())
+    assert stored["model"]["n_history"] == 5 and stored["lr"] == 3e-3
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["seed"] == 0 and len(meta["extra"]["dataset_fingerprint"]) == 64
+    assert meta["packages"]["torch"]
+    res = json.loads((run / "train_results.json").read_text())
+    assert len(res["val_rmse_model"]) == 7 and res["epochs"] == 2
+    # Nominal predicts zero residual: its RMSE is the RMS of the validation tau_res.
+    val = load_training_data(dataset, 7, 5).val
+    expected = val.features[val.targets, 14:].double().square().mean(0).sqrt()
+    np.testing.assert_allclose(result.val_rmse_nominal, expected.numpy(), rtol=1e-6)
+    assert max(result.val_rmse_nominal) > 1.0  # the payloads make a real residual
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 3 and "val_rmse_panda_joint7" in rows[0]
+    # Checkpoints are weights-only loadable and export to CasADi.
+    state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    assert state["epoch"] == 2 and state["batch"] == 0
+    ex = export_residual(load_model(run))
+    assert np.array(ex.tau_res(np.zeros(7), np.zeros(7), np.zeros(7), np.zeros(2))).shape == (7, 1)
+    with pytest.raises(RunDirError, match="--resume"):
+        train(dataset, run, _cfg())
+
+
+def test_training_learns_the_payload_residual(dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = train(dataset, run, _cfg(epochs=25, noise={"enabled": False}))
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert float(rows[-1]["train_loss"]) < 0.1 * float(rows[0]["train_loss"])
+    assert float(rows[-1]["val_loss"]) < 0.5 * float(rows[0]["val_loss"])
+    # On a payload never seen in training, the torque error energy is well below nominal's
+    # (tiny model, 3 training envs: the accuracy goal itself is bench/bench_delan_accuracy.py).
+    model, nominal = np.square(result.val_rmse_model), np.square(result.val_rmse_nominal)
+    assert model.sum() < 0.75 * nominal.sum(), (model, nominal)
+
+
+def test_training_is_deterministic_under_a_seed(dataset: Path, tmp_path: Path) -> None:
+    train(dataset, tmp_path / "a", _cfg())
+    train(dataset, tmp_path / "b", _cfg())
+    train(dataset, tmp_path / "c", _cfg(seed=1))
+    assert _same(_weights(tmp_path / "a"), _weights(tmp_path / "b"))
+    assert not _same(_weights(tmp_path / "a"), _weights(tmp_path / "c"))
+
+
+def test_resume_gives_the_uninterrupted_result(dataset: Path, tmp_path: Path) -> None:
+    train(dataset, tmp_path / "full", _cfg(epochs=3))
+    train(dataset, tmp_path / "part", _cfg(epochs=1))
+    with pytest.raises(ConfigError, match="differs"):
+        train(dataset, tmp_path / "part", _cfg(epochs=3, lr=1e-2), resume=True)
+    train(dataset, tmp_path / "part", _cfg(epochs=3), resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "part"))
+    full = (tmp_path / "full" / "metrics.csv").read_text().splitlines()
+    part = (tmp_path / "part" / "metrics.csv").read_text().splitlines()
+    strip = [lambda r: r.split(",")[:10]]  # drop timing columns
+    assert [strip[0](r) for r in full] == [strip[0](r) for r in part]
+
+
+class _InterruptAt:
+    def __init__(self, epoch: int, batch: int) -> None:
+        self.at = (epoch, batch)
+
+    def on_start(self, epochs: int, start_epoch: int, batches_per_epoch: int) -> None:
+        pass
+
+    def on_batch(self, epoch: int, batch: int, loss: float, samples_per_s: float) -> None:
+        if (epoch, batch) == self.at:
+            signal.raise_signal(signal.SIGINT)
+
+    def on_epoch(self, stats: Any) -> None:
+        pass
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_continues_exactly(
+    dataset: Path, tmp_path: Path
+) -> None:
+    train(dataset, tmp_path / "full", _cfg())
+    with pytest.raises(KeyboardInterrupt, match="resume"):
+        train(dataset, tmp_path / "cut", _cfg(), callbacks=_InterruptAt(1, 1))
+    state = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
+    assert (state["epoch"], state["batch"]) == (1, 2)  # mid-epoch 2, after its 2nd batch
+    train(dataset, tmp_path / "cut", _cfg(), resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "cut"))
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = {"n": 0}
+    real = loop_module.normalised_loss
+    batches = math.ceil(6 * (T - 5) / 64)
+
+    def poisoned(pred: torch.Tensor, target: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        calls["n"] += 1
+        loss = real(pred, target, scale)
+        return loss * float("nan") if calls["n"] > batches else loss
+
+    monkeypatch.setattr(loop_module, "normalised_loss", poisoned)
+    with pytest.raises(TrainingDivergedError, match="epoch 2"):
+        train(dataset, tmp_path / "run", _cfg(epochs=3))
+    state = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert state["epoch"] == 1
+    assert all(
+        torch.isfinite(v).all() for v in load_model(tmp_path / "run", "last").state_dict().values()
+    )
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def test_cli_train_renders_the_table_and_refuses_an_existing_run(
+    dataset: Path, tmp_path: Path
+) -> None:
+    from cadelac_cli.main import app
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    run = tmp_path / "run"
+    args = ["train", "--data", str(dataset), "--run", str(run), "--preset", "quick"]
+    args += ["--config", str(cfg), "--epochs", "1", "--no-progress"]
+    runner = CliRunner()
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert "panda_joint7" in res.output and "RMSE" in res.output
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2 and "already exists" in res.output
+    res = runner.invoke(app, [*args[:-3], "--epochs", "2", "--resume", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert len((run / "metrics.csv").read_text().splitlines()) == 3
+    res = runner.invoke(
+        app, ["train", "--data", str(tmp_path / "none.h5"), "--run", str(tmp_path / "r2")]
+    )
+    assert res.exit_code == 2
