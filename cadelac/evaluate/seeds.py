@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import yaml
@@ -10,19 +11,31 @@ from cadelac.errors import ConfigError
 
 
 def dataset_seed_of_run(run_dir: Path) -> int | None:
-    """The seed of the dataset a run was trained on, if the run directory records it."""
-    cfg_path = run_dir / "config.yaml"
-    if not cfg_path.is_file():
-        return None
-    cfg = yaml.safe_load(cfg_path.read_text()) or {}
-    for key in ("dataset_seed",):
-        if key in cfg:
-            return int(cfg[key])
-    data = cfg.get("data") or cfg.get("dataset")
-    if isinstance(data, str) and Path(data).is_file():
-        from cadelac.io.dataset import validate_dataset
+    """The seed of the dataset a run was trained on, if the run directory records it.
 
-        return validate_dataset(data).seed
+    Looked up as ``dataset_seed`` in ``config.yaml`` or ``meta.json``, else read from the
+    dataset file that ``meta.json`` names (``dataset``) when it is still there.
+    """
+    records: list[dict] = []
+    cfg_path, meta_path = run_dir / "config.yaml", run_dir / "meta.json"
+    if cfg_path.is_file():
+        records.append(yaml.safe_load(cfg_path.read_text()) or {})
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except ValueError:
+            meta = {}
+        records.append(meta)
+        records.append(meta.get("extra") or {})
+    for rec in records:
+        if isinstance(rec, dict) and "dataset_seed" in rec:
+            return int(rec["dataset_seed"])
+    for rec in records:
+        data = rec.get("dataset") if isinstance(rec, dict) else None
+        if isinstance(data, str) and Path(data).is_file():
+            from cadelac.io.dataset import validate_dataset
+
+            return validate_dataset(data).seed
     return None
 
 
