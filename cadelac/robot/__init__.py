@@ -1,5 +1,6 @@
 """Robot descriptions, limits, payloads and the nominal (Pinocchio) model."""
 
+from cadelac.robot import fr3 as _fr3  # noqa: F401  (registers "fr3")
 from cadelac.robot import panda as _panda  # noqa: F401  (registers "panda")
 from cadelac.robot.nominal import NominalModel, build_pinocchio_model
 from cadelac.robot.payload import NO_PAYLOAD, Payload

@@ -1,0 +1,576 @@
+"""The MPC feed-forward, computed beside the 1 kHz loop so that no solve can block it.
+
+The loop :meth:`~FeedForward.publish` es a :class:`Sample` (state, previous torque and the
+reference over the horizon) at every MPC instant (50 Hz) and :meth:`~FeedForward.poll` s the
+newest :class:`FFResult` each cycle; neither call waits. Three transports share one worker
+body (:func:`_serve`):
+
+* :class:`ProcessFeedForward` (default): the policy runs in a spawned process; samples and
+  results travel through shared memory guarded by sequence counters (a seqlock), so neither
+  the GIL nor a C extension that holds it (CasADi, Pinocchio) can stall the loop.
+* :class:`ThreadFeedForward`: a thread in this process (light policies, tests); the GIL
+  switch interval is lowered while it runs.
+* :class:`InlineFeedForward`: computed synchronously in ``publish`` (lock-step, for
+  simulations that do not run in real time).
+
+Before each ``act`` at sample k the worker asks the policy for the residual it predicts at
+sample k-1 with the context it used then (as the evaluation rollout does), so the deploy log
+can report the residual-prediction error.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import os
+import queue
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from cadelac.errors import CadelacError, ConfigError
+
+_STATUS_LEN = 24  # characters of the solver status carried across processes
+
+
+class FeedForwardError(CadelacError):
+    """The feed-forward worker could not start (policy construction or warm-up failed)."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """Everything needed to build the policy in another process (picklable).
+
+    Attributes:
+        name: registered policy (``"cadelac"``, ``"nominal"``, ``"lqr"``, ...).
+        robot: registry name of the arm whose nominal model the policy uses.
+        dt: MPC period [s].
+        horizon: MPC horizon N (nodes ``t + i dt``, i = 0..N).
+        run_dir: trained run directory (learned policies).
+        options: policy options.
+        factory: ``"module:callable"`` building the policy from a ``PolicyContext`` instead
+            of the registry (test doubles, out-of-tree policies).
+    """
+
+    name: str
+    robot: str
+    dt: float = 0.02
+    horizon: int = 12
+    run_dir: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    factory: str | None = None
+
+
+def build_policy(spec: PolicySpec) -> Any:
+    """The policy of ``spec`` (imports :mod:`cadelac.evaluate` so every policy is registered)."""
+    import cadelac.evaluate  # noqa: F401  (registers the MPC policies)
+    from cadelac.evaluate.policy import PolicyContext, make_policy
+    from cadelac.robot import NominalModel, get_robot
+
+    nominal = NominalModel(get_robot(spec.robot))
+    ctx = PolicyContext(
+        nominal=nominal,
+        dt=spec.dt,
+        horizon=spec.horizon,
+        run_dir=Path(spec.run_dir) if spec.run_dir else None,
+        options=dict(spec.options),
+    )
+    if spec.factory:
+        module, _, attr = spec.factory.partition(":")
+        if not attr:
+            raise ConfigError(f"policy factory must be 'module:callable', got {spec.factory!r}")
+        return getattr(importlib.import_module(module), attr)(ctx)
+    return make_policy(spec.name, ctx)
+
+
+class Sample(NamedTuple):
+    """What the loop hands the MPC at sample k."""
+
+    k: int
+    t: float  # robot time of the state [s]
+    q: np.ndarray  # (nq,) [rad]
+    qd: np.ndarray  # (nq,) [rad/s]
+    tau_prev: np.ndarray | None  # mean total torque over the previous period [N·m]
+    q_ref: np.ndarray  # (N+1, nq) at t + i dt
+    qd_ref: np.ndarray
+    qdd_ref: np.ndarray
+    reset: bool = False  # call policy.reset(q, qd) first
+
+
+class FFResult(NamedTuple):
+    """The MPC's answer to sample k."""
+
+    k: int
+    t: float  # robot time of the state it was computed from [s]
+    tau: np.ndarray  # (nq,) feed-forward [N·m], gravity included
+    total_ms: float
+    model_ms: float
+    status: str
+    fallback: bool
+    iterations: int
+    tau_pred_prev: np.ndarray  # residual predicted at sample k-1 [N·m] (zeros at a reset)
+    done_wall: float  # time.perf_counter() when it was ready (system-wide monotonic clock)
+
+
+class FeedForward(Protocol):
+    """A non-blocking source of MPC feed-forward torques."""
+
+    def start(self, q0: np.ndarray, timeout: float = 600.0) -> None:
+        """Build the policy and warm it up at rest at ``q0``; raise FeedForwardError."""
+        ...
+
+    def publish(self, sample: Sample) -> None: ...
+
+    def poll(self) -> FFResult | None:
+        """The newest result not returned before, else None."""
+        ...
+
+    @property
+    def error(self) -> str | None:
+        """The worker's failure (traceback text) once it has died."""
+        ...
+
+    def close(self) -> None: ...
+
+
+# --------------------------------------------------------------------------- the worker body
+
+
+class _Worker:
+    """Turns samples into results with one policy instance (any transport)."""
+
+    def __init__(self, policy: Any, nq: int) -> None:
+        self.policy = policy
+        self.nq = nq
+        self._prev: Sample | None = None
+
+    def warm_up(self, q0: np.ndarray, horizon: int) -> None:
+        z = np.zeros((horizon + 1, self.nq))
+        qr = np.tile(q0, (horizon + 1, 1))
+        self.policy.reset(q0, np.zeros(self.nq))
+        self.policy.act(q0, np.zeros(self.nq), qr, z, z, None)
+        self.policy.reset(q0, np.zeros(self.nq))
+        self._prev = None
+
+    def __call__(self, s: Sample) -> FFResult:
+        if s.reset:
+            self.policy.reset(s.q, s.qd)
+            self._prev = None
+        pred = np.zeros(self.nq)
+        p = self._prev
+        if p is not None and s.t > p.t:
+            qdd_prev = (s.qd - p.qd) / (s.t - p.t)
+            pred = np.asarray(self.policy.predicted_residual(p.q, p.qd, qdd_prev), dtype=float)
+        step = self.policy.act(s.q, s.qd, s.q_ref, s.qd_ref, s.qdd_ref, s.tau_prev)
+        self._prev = s
+        return FFResult(
+            k=s.k,
+            t=s.t,
+            tau=np.asarray(step.tau, dtype=float).copy(),
+            total_ms=float(step.total_ms),
+            model_ms=float(step.model_ms),
+            status=str(step.status),
+            fallback=bool(step.fallback),
+            iterations=int(step.iterations),
+            tau_pred_prev=pred,
+            done_wall=time.perf_counter(),
+        )
+
+
+# --------------------------------------------------------------------------- seqlock buffers
+
+
+class _SampleCodec:
+    """Flat float64 layout of a Sample: [k, t, reset, has_prev, q, qd, tau_prev, refs...]."""
+
+    def __init__(self, nq: int, horizon: int) -> None:
+        self.nq, self.n = nq, horizon + 1
+        self.size = 4 + 3 * nq + 3 * self.n * nq
+
+    def encode(self, s: Sample, out: np.ndarray) -> None:
+        nq, n = self.nq, self.n
+        out[0], out[1], out[2] = s.k, s.t, float(s.reset)
+        out[3] = 0.0 if s.tau_prev is None else 1.0
+        o = 4
+        out[o : o + nq] = s.q
+        out[o + nq : o + 2 * nq] = s.qd
+        out[o + 2 * nq : o + 3 * nq] = 0.0 if s.tau_prev is None else s.tau_prev
+        o += 3 * nq
+        for arr in (s.q_ref, s.qd_ref, s.qdd_ref):
+            out[o : o + n * nq] = np.asarray(arr).reshape(-1)
+            o += n * nq
+
+    def decode(self, b: np.ndarray) -> Sample:
+        nq, n = self.nq, self.n
+        o = 4
+        q, qd, tp = b[o : o + nq], b[o + nq : o + 2 * nq], b[o + 2 * nq : o + 3 * nq]
+        o += 3 * nq
+        refs = [b[o + i * n * nq : o + (i + 1) * n * nq].reshape(n, nq) for i in range(3)]
+        return Sample(
+            k=int(b[0]),
+            t=float(b[1]),
+            q=q.copy(),
+            qd=qd.copy(),
+            tau_prev=tp.copy() if b[3] > 0.5 else None,
+            q_ref=refs[0].copy(),
+            qd_ref=refs[1].copy(),
+            qdd_ref=refs[2].copy(),
+            reset=bool(b[2] > 0.5),
+        )
+
+
+class _ResultCodec:
+    """[k, t, total_ms, model_ms, fallback, iterations, done_wall, status chars, tau, pred]."""
+
+    def __init__(self, nq: int) -> None:
+        self.nq = nq
+        self.size = 7 + _STATUS_LEN + 2 * nq
+
+    def encode(self, r: FFResult, out: np.ndarray) -> None:
+        out[:7] = (r.k, r.t, r.total_ms, r.model_ms, float(r.fallback), r.iterations, r.done_wall)
+        chars = np.zeros(_STATUS_LEN)
+        raw = r.status.encode("ascii", "replace")[:_STATUS_LEN]
+        chars[: len(raw)] = list(raw)
+        out[7 : 7 + _STATUS_LEN] = chars
+        o = 7 + _STATUS_LEN
+        out[o : o + self.nq] = r.tau
+        out[o + self.nq : o + 2 * self.nq] = r.tau_pred_prev
+
+    def decode(self, b: np.ndarray) -> FFResult:
+        o = 7 + _STATUS_LEN
+        status = bytes(int(c) for c in b[7:o] if c > 0).decode("ascii", "replace")
+        return FFResult(
+            k=int(b[0]),
+            t=float(b[1]),
+            tau=b[o : o + self.nq].copy(),
+            total_ms=float(b[2]),
+            model_ms=float(b[3]),
+            status=status,
+            fallback=bool(b[4] > 0.5),
+            iterations=int(b[5]),
+            tau_pred_prev=b[o + self.nq : o + 2 * self.nq].copy(),
+            done_wall=float(b[6]),
+        )
+
+
+class _SeqLock:
+    """Single-writer slot: ``buf[0]`` is a counter, odd while a write is in progress."""
+
+    def __init__(self, buf: np.ndarray) -> None:
+        self.buf = buf
+
+    def write(self, fill: Any) -> None:
+        self.buf[0] += 1.0
+        fill(self.buf[1:])
+        self.buf[0] += 1.0
+
+    def read(self, last_seq: float, tries: int = 4) -> tuple[float, np.ndarray] | None:
+        """(seq, copy of the body) when newer than ``last_seq`` and consistent, else None."""
+        for _ in range(tries):
+            s1 = float(self.buf[0])
+            if s1 == last_seq:
+                return None
+            if int(s1) % 2:
+                continue
+            body = self.buf[1:].copy()
+            if float(self.buf[0]) == s1:
+                return s1, body
+        return None
+
+
+def _serve(
+    spec: PolicySpec | None,
+    policy: Any,
+    nq: int,
+    q0: np.ndarray,
+    inbox: np.ndarray,
+    outbox: np.ndarray,
+    wake: Any,
+    stop: Any,
+    status_q: Any,
+    parent_pid: int | None,
+) -> None:
+    """Worker main loop (thread or process): build, warm up, then answer samples."""
+    try:
+        if policy is None:
+            assert spec is not None
+            policy = build_policy(spec)
+        horizon = spec.horizon if spec is not None else _horizon_of(inbox, nq)
+        worker = _Worker(policy, nq)
+        worker.warm_up(np.asarray(q0, dtype=float), horizon)
+    except BaseException:
+        status_q.put(("error", traceback.format_exc()))
+        return
+    status_q.put(("ready", None))
+    scodec, rcodec = _SampleCodec(nq, horizon), _ResultCodec(nq)
+    sin, sout = _SeqLock(inbox), _SeqLock(outbox)
+    last = 0.0
+    try:
+        while not stop.is_set():
+            if not wake.wait(0.05):
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    return  # orphaned: the loop's process is gone
+                continue
+            wake.clear()
+            got = sin.read(last)
+            if got is None:
+                continue
+            last, body = got
+            result = worker(scodec.decode(body))
+            sout.write(lambda out, r=result: rcodec.encode(r, out))
+    except BaseException:
+        status_q.put(("error", traceback.format_exc()))
+
+
+def _horizon_of(inbox: np.ndarray, nq: int) -> int:
+    # size - 1 (seq) = 4 + 3 nq + 3 (N+1) nq
+    return (inbox.size - 1 - 4 - 3 * nq) // (3 * nq) - 1
+
+
+class _SharedFeedForward:
+    """Common part of the thread and process transports."""
+
+    def __init__(self, nq: int, horizon: int) -> None:
+        self.nq, self.horizon = nq, horizon
+        self._scodec, self._rcodec = _SampleCodec(nq, horizon), _ResultCodec(nq)
+        self._last_result_seq = 0.0
+        self._error: str | None = None
+        self._started = False
+        self._wake: Any = None
+        self._stop: Any = None
+
+    def _bind(self, inbox: np.ndarray, outbox: np.ndarray) -> None:
+        self._in, self._out = _SeqLock(inbox), _SeqLock(outbox)
+
+    def _wait_ready(self, status_q: Any, timeout: float, alive: Any) -> None:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                kind, msg = status_q.get(timeout=0.1)
+                break
+            except queue.Empty:
+                if not alive():
+                    raise FeedForwardError("the feed-forward worker died while starting") from None
+                if time.monotonic() > deadline:
+                    raise FeedForwardError(
+                        f"the feed-forward worker was not ready within {timeout:.0f} s"
+                    ) from None
+        if kind != "ready":
+            self._error = msg
+            raise FeedForwardError(f"the policy failed to start:\n{msg}")
+        self._status_q = status_q
+        self._started = True
+
+    def publish(self, sample: Sample) -> None:
+        self._in.write(lambda out: self._scodec.encode(sample, out))
+        self._wake.set()
+
+    def poll(self) -> FFResult | None:
+        got = self._out.read(self._last_result_seq)
+        if got is None:
+            return None
+        self._last_result_seq = got[0]
+        return self._rcodec.decode(got[1])
+
+    @property
+    def error(self) -> str | None:
+        if self._error is None and self._started:
+            try:
+                kind, msg = self._status_q.get_nowait()
+                if kind == "error":
+                    self._error = msg
+            except queue.Empty:
+                pass
+        return self._error
+
+
+class ProcessFeedForward(_SharedFeedForward):
+    """The policy in a spawned process, talking through shared memory."""
+
+    def __init__(self, spec: PolicySpec, nq: int) -> None:
+        super().__init__(nq, spec.horizon)
+        self.spec = spec
+        self._ctx = mp.get_context("spawn")
+        self._proc: Any = None
+
+    def start(self, q0: np.ndarray, timeout: float = 600.0) -> None:
+        ctx = self._ctx
+        raw_in = ctx.RawArray("d", 1 + self._scodec.size)
+        raw_out = ctx.RawArray("d", 1 + self._rcodec.size)
+        self._raw = (raw_in, raw_out)
+        self._wake, self._stop = ctx.Event(), ctx.Event()
+        status_q = ctx.Queue()
+        self._proc = ctx.Process(
+            target=_process_main,
+            args=(
+                self.spec,
+                self.nq,
+                np.asarray(q0, dtype=float),
+                raw_in,
+                raw_out,
+                self._wake,
+                self._stop,
+                status_q,
+                os.getpid(),
+            ),
+            name="cadelac-mpc",
+            daemon=True,
+        )
+        self._proc.start()
+        self._bind(np.frombuffer(raw_in, dtype=np.float64), np.frombuffer(raw_out, np.float64))
+        try:
+            self._wait_ready(status_q, timeout, self._proc.is_alive)
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def close(self) -> None:
+        if self._proc is None:
+            return
+        self._stop.set()
+        self._wake.set()
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._proc = None
+
+
+def _process_main(
+    spec: PolicySpec,
+    nq: int,
+    q0: np.ndarray,
+    raw_in: Any,
+    raw_out: Any,
+    wake: Any,
+    stop: Any,
+    status_q: Any,
+    parent_pid: int,
+) -> None:
+    inbox = np.frombuffer(raw_in, dtype=np.float64)
+    outbox = np.frombuffer(raw_out, dtype=np.float64)
+    _serve(spec, None, nq, q0, inbox, outbox, wake, stop, status_q, parent_pid)
+
+
+class ThreadFeedForward(_SharedFeedForward):
+    """The policy in a thread of this process.
+
+    Args:
+        spec: built in the thread (``policy`` None), or only used for the horizon.
+        policy: an already built policy object.
+        switch_interval: GIL switch interval while running [s] (Python's default is 5 ms,
+            which would let a busy policy thread hold the loop for several cycles).
+    """
+
+    def __init__(
+        self,
+        spec: PolicySpec,
+        nq: int,
+        policy: Any = None,
+        switch_interval: float = 2e-4,
+    ) -> None:
+        super().__init__(nq, spec.horizon)
+        self.spec = spec
+        self._policy = policy
+        self._switch = switch_interval
+        self._thread: threading.Thread | None = None
+
+    def start(self, q0: np.ndarray, timeout: float = 600.0) -> None:
+        inbox = np.zeros(1 + self._scodec.size)
+        outbox = np.zeros(1 + self._rcodec.size)
+        self._bind(inbox, outbox)
+        self._wake, self._stop = threading.Event(), threading.Event()
+        status_q: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(self._switch)
+        self._thread = threading.Thread(
+            target=_serve,
+            args=(
+                None if self._policy is not None else self.spec,
+                self._policy,
+                self.nq,
+                np.asarray(q0, dtype=float),
+                inbox,
+                outbox,
+                self._wake,
+                self._stop,
+                status_q,
+                None,
+            ),
+            name="cadelac-mpc",
+            daemon=True,
+        )
+        self._thread.start()
+        thread = self._thread
+        try:
+            self._wait_ready(status_q, timeout, thread.is_alive)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+        self._thread = None
+        sys.setswitchinterval(self._old_switch)
+
+
+class InlineFeedForward:
+    """Lock-step: ``publish`` computes the result at once (non-real-time simulations)."""
+
+    def __init__(self, spec: PolicySpec, nq: int, policy: Any = None) -> None:
+        self.spec, self.nq = spec, nq
+        self._policy = policy
+        self._pending: FFResult | None = None
+        self._error: str | None = None
+
+    def start(self, q0: np.ndarray, timeout: float = 600.0) -> None:
+        try:
+            policy = self._policy if self._policy is not None else build_policy(self.spec)
+            self._worker = _Worker(policy, self.nq)
+            self._worker.warm_up(np.asarray(q0, dtype=float), self.spec.horizon)
+        except Exception as exc:
+            self._error = traceback.format_exc()
+            raise FeedForwardError(f"the policy failed to start: {exc}") from exc
+
+    def publish(self, sample: Sample) -> None:
+        self._pending = self._worker(sample)
+
+    def poll(self) -> FFResult | None:
+        r, self._pending = self._pending, None
+        return r
+
+    @property
+    def error(self) -> str | None:
+        return self._error
+
+    def close(self) -> None:
+        pass
+
+
+def make_feedforward(
+    mode: str, spec: PolicySpec, nq: int, policy: Any = None
+) -> ThreadFeedForward | ProcessFeedForward | InlineFeedForward:
+    """``"process"`` (default for robots), ``"thread"`` or ``"inline"``."""
+    if mode == "process":
+        if policy is not None:
+            raise ConfigError("a process feed-forward builds its policy from the spec")
+        return ProcessFeedForward(spec, nq)
+    if mode == "thread":
+        return ThreadFeedForward(spec, nq, policy)
+    if mode == "inline":
+        return InlineFeedForward(spec, nq, policy)
+    raise ConfigError(f"feed-forward mode must be process, thread or inline, got {mode!r}")

@@ -1,0 +1,167 @@
+"""What the arm tracks during a deploy: an evaluation scenario's episode or a reference file.
+
+Reference files hold joint positions over time; velocities and accelerations come from a
+clamped cubic spline through them (:class:`~cadelac.trajectories.sampled.SplineReference`):
+
+* ``.npz`` with arrays ``t`` (T,) [s] and ``q`` (T, nq) [rad];
+* ``.csv`` with a header row ``t,<joint 1>,...,<joint nq>`` (any joint labels) and one row
+  per sample, ``t`` in [s] and positions in [rad].
+
+``t`` must be strictly increasing; it is shifted to start at 0. The spline starts and ends
+at rest (clamped), so a file that starts at rest is tracked from rest.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cadelac.deploy.safety import SafetyLimits
+from cadelac.errors import ConfigError
+from cadelac.evaluate.scenarios import (
+    PayloadEvent,
+    Reference,
+    ScenarioConfig,
+    available_scenarios,
+    make_episodes,
+)
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+from cadelac.robot.spec import RobotSpec
+from cadelac.trajectories.sampled import SplineReference
+
+REFERENCE_SUFFIXES = (".npz", ".csv")
+
+
+@dataclass(frozen=True)
+class DeployReference:
+    """A reference with its duration and, for scenarios, the payload schedule."""
+
+    name: str
+    reference: Reference
+    duration: float  # [s]
+    payload: Payload = NO_PAYLOAD
+    events: tuple[PayloadEvent, ...] = field(default=())
+    env_id: int = 0
+    traj_id: int = 0
+    seed: int = 0
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.reference.evaluate(t)
+
+
+def scenario_reference(
+    scenario: str,
+    spec: RobotSpec,
+    *,
+    episode: int = 0,
+    duration: float | None = None,
+    seed: int = 1,
+) -> DeployReference:
+    """Episode ``episode`` of an evaluation scenario (``lemniscate``: 0-2 = the 0.3/1.3/2.3 kg
+    runs; ``pick-place``: 0; ``chirp``: env/trajectory in order)."""
+    cfg = ScenarioConfig(envs=1, trajs=max(episode + 1, 1), seed=seed, duration=duration)
+    episodes = make_episodes(scenario, spec, cfg)
+    if not 0 <= episode < len(episodes):
+        raise ConfigError(
+            f"scenario {scenario!r} has episodes 0..{len(episodes) - 1}, got --episode {episode}"
+        )
+    ep = episodes[episode]
+    return DeployReference(
+        name=f"{scenario}[{episode}]",
+        reference=ep.reference,
+        duration=float(ep.duration),
+        payload=ep.payload,
+        events=tuple(ep.events),
+        env_id=ep.env_id,
+        traj_id=ep.traj_id,
+        seed=ep.seed,
+    )
+
+
+def read_reference_file(path: Path, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, q)`` from a ``.npz`` or ``.csv`` reference file (see the module docstring)."""
+    if not path.is_file():
+        raise ConfigError(f"reference file {path} does not exist")
+    if path.suffix == ".npz":
+        with np.load(path) as f:
+            if "t" not in f or "q" not in f:
+                raise ConfigError(f"{path}: a .npz reference needs arrays 't' and 'q'")
+            t, q = np.asarray(f["t"], dtype=float), np.asarray(f["q"], dtype=float)
+    elif path.suffix == ".csv":
+        with path.open(newline="") as fh:
+            rows = list(csv.reader(fh))
+        if not rows or not rows[0] or rows[0][0].strip() != "t":
+            raise ConfigError(f"{path}: a .csv reference needs a header row starting with 't'")
+        try:
+            data = np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=float)
+        except ValueError as exc:
+            raise ConfigError(f"{path}: non-numeric value ({exc})") from None
+        if data.ndim != 2 or data.shape[1] != len(rows[0]):
+            raise ConfigError(f"{path}: every row needs {len(rows[0])} values")
+        t, q = data[:, 0], data[:, 1:]
+    else:
+        raise ConfigError(f"reference files are {' or '.join(REFERENCE_SUFFIXES)}, got {path}")
+    if q.ndim != 2 or q.shape[1] != nq or t.shape != (q.shape[0],):
+        raise ConfigError(f"{path}: expected t (T,) and q (T, {nq}), got {t.shape} and {q.shape}")
+    if t.size < 2 or not np.all(np.diff(t) > 0):
+        raise ConfigError(f"{path}: t needs >= 2 strictly increasing samples")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+        raise ConfigError(f"{path}: non-finite values")
+    return t - t[0], q
+
+
+def file_reference(
+    path: Path, spec: RobotSpec, *, duration: float | None = None
+) -> DeployReference:
+    t, q = read_reference_file(Path(path), spec.nq)
+    total = float(t[-1]) if duration is None else float(duration)
+    if not total > 0:
+        raise ConfigError("the reference must last > 0 s")
+    return DeployReference(name=Path(path).name, reference=SplineReference(t, q), duration=total)
+
+
+def load_reference(
+    source: str,
+    spec: RobotSpec,
+    *,
+    episode: int = 0,
+    duration: float | None = None,
+    seed: int = 1,
+) -> DeployReference:
+    """A scenario name (``lemniscate``, ``pick-place``, ``chirp``) or a reference file."""
+    if source in available_scenarios():
+        return scenario_reference(source, spec, episode=episode, duration=duration, seed=seed)
+    p = Path(source)
+    if p.suffix in REFERENCE_SUFFIXES:
+        return file_reference(p, spec, duration=duration)
+    raise ConfigError(
+        f"--reference must be a scenario ({', '.join(available_scenarios())}) or a "
+        f"{'/'.join(REFERENCE_SUFFIXES)} file, got {source!r}"
+    )
+
+
+def check_reference(
+    ref: DeployReference, limits: SafetyLimits, *, dt: float = 1e-3, tail: float = 0.0
+) -> None:
+    """Refuse a reference that leaves the guarded position range or the velocity limits."""
+    t = np.arange(0.0, ref.duration + tail + 1e-12, dt)
+    q, qd, _ = ref.evaluate(t)
+    lo, hi = limits.q_lo, limits.q_hi
+    for name, bad in (("below", q < lo), ("above", q > hi)):
+        if np.any(bad):
+            i, j = np.argwhere(bad)[0]
+            bound = lo[j] if name == "below" else hi[j]
+            raise ConfigError(
+                f"reference {ref.name}: joint {j + 1} goes {name} the guarded limit "
+                f"({q[i, j]:+.3f} vs {bound:+.3f} rad at t = {t[i]:.3f} s)"
+            )
+    fast = np.abs(qd) > limits.qd_max
+    if np.any(fast):
+        i, j = np.argwhere(fast)[0]
+        raise ConfigError(
+            f"reference {ref.name}: joint {j + 1} needs {qd[i, j]:+.3f} rad/s at t = {t[i]:.3f} s, "
+            f"above the guarded {limits.qd_max[j]:.3f} rad/s"
+        )
