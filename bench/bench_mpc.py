@@ -10,8 +10,8 @@ saturated, ill-conditioned QPs instead of the steady RTI regime. Reported per it
 total step time, model/discretisation share, QP share, HPIPM iterations, plus the first
 build (code generation + C compilation, in a fresh cache directory) and a cached start.
 
-    .venv/bin/python bench/bench_mpc.py [--steps 300] [--threads 1] [--flags "-O1 -march=native"]
-        [--sensitivity exact|frozen] [--cache-dir DIR]
+    .venv/bin/python bench/bench_mpc.py [--steps 300] [--threads 1] [--flags "-O2 -march=native"]
+        [--sensitivity frozen|exact] [--cache-dir DIR]
 
 Not a test: numbers depend on the machine and its load.
 """
@@ -84,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--flags", default="-O1 -march=native")
-    ap.add_argument("--sensitivity", choices=("exact", "frozen"), default="exact")
+    ap.add_argument("--flags", default="-O2 -march=native")
+    ap.add_argument("--sensitivity", choices=("exact", "frozen"), default="frozen")
     ap.add_argument("--cache-dir", type=Path, default=None, help="default: a fresh temp dir")
     args = ap.parse_args(argv)
     nominal = NominalModel(get_robot("panda"))
