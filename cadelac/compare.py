@@ -111,13 +111,19 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 unit="ms",
             ),
         ]
-        if scn.startswith("chirp"):
+        # The paper's rows beside ours: the simulation study for chirp, the (hardware)
+        # pick-and-place experiment for pick-place.
+        sources = {
+            "chirp": ("sim_residual_torque_rmse", "sim_tracking_rmse"),
+            "pick-place": ("real_pickplace_residual_torque_rmse", "real_pickplace_tracking_rmse"),
+        }.get(scn.split(" ", 1)[0])
+        if sources is not None:
             for t, rows in zip(
                 tabs,
                 (
-                    paper["sim_residual_torque_rmse"],
-                    paper["sim_tracking_rmse"]["position"],
-                    paper["sim_tracking_rmse"]["velocity"],
+                    paper[sources[0]],
+                    paper[sources[1]]["position"],
+                    paper[sources[1]]["velocity"],
                 ),
                 strict=False,
             ):

@@ -12,6 +12,11 @@ Two execution modes:
 A rollout that leaves any physical bound (non-finite state, |qd| > 20 rad/s, a joint more
 than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples recorded
 until then; it stays in every average.
+
+An episode with a swinging payload (``EpisodeSpec.pendulum``) needs a world built with
+``SimConfig(pendulum=True)``; the oracle is then told its rigid equivalent (the mass at the
+pivot, all a rigid model can know), which is also the logged ``payload_mass``/``payload_com``,
+and the hinge angles are logged as ``pendulum_angle`` (T, 2) [rad].
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from cadelac.evaluate.scenarios import EpisodeSpec
 from cadelac.io.dataset import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.residual import residual_samples
+from cadelac.sim.pendulum import rigid_equivalent
 from cadelac.sim.world import ArmSim
 
 Mode = Literal["direct", "robot"]
@@ -70,8 +76,8 @@ def rollout(
     q_lo, q_hi = nominal.spec.q_lower, nominal.spec.q_upper
     tau_max = nominal.spec.tau_limit
 
-    sim.reset(q_ref[0], qd_ref[0], episode.payload)
-    policy.set_true_payload(episode.payload)
+    sim.reset(q_ref[0], qd_ref[0], episode.payload, episode.pendulum)
+    policy.set_true_payload(rigid_equivalent(episode.payload, episode.pendulum))
     policy.reset(q_ref[0], qd_ref[0])
 
     q = np.zeros((T + 1, nq))
@@ -82,6 +88,7 @@ def rollout(
     tau_pred = np.zeros((T, nq))
     ee_pos = np.zeros((T, 3))
     mass = np.zeros(T)
+    swing = np.zeros((T, 2))
     total_ms = np.zeros(T)
     model_ms = np.zeros(T)
     fallbacks = 0
@@ -107,8 +114,9 @@ def rollout(
         while events and events[0].time <= k * dt + 1e-12:
             ev = events.pop(0)
             sim.set_payload(ev.payload)
-            policy.set_true_payload(ev.payload)
-        mass[k] = sim.payload.mass
+            policy.set_true_payload(rigid_equivalent(ev.payload, episode.pendulum))
+        mass[k] = sim.payload.mass + (sim.pendulum.mass if sim.pendulum else 0.0)
+        swing[k] = sim.pendulum_angles()
         ee_pos[k] = sim.ee_position()
         step = policy.act(
             meas.q,
@@ -131,7 +139,8 @@ def rollout(
             qr, qdr, _ = episode.reference.evaluate(k * dt + fine_t)
             applied = np.zeros(nq)
             for i in range(substeps):
-                cmd = u + kp * (qr[i] - sim.data.qpos) + kd * (qdr[i] - sim.data.qvel)
+                q_i, qd_i = sim.data.qpos[:nq], sim.data.qvel[:nq]
+                cmd = u + kp * (qr[i] - q_i) + kd * (qdr[i] - qd_i)
                 cmd = np.clip(cmd, -tau_max, tau_max)
                 acc = sim.step(cmd, substeps=1)
                 if i == 0:
@@ -141,9 +150,9 @@ def rollout(
         tau_prev = tau[k]
         if (
             not sim.is_finite()
-            or np.abs(sim.data.qvel).max() > DIVERGED_SPEED
-            or np.any(sim.data.qpos < q_lo - DIVERGED_LIMIT_EXCESS)
-            or np.any(sim.data.qpos > q_hi + DIVERGED_LIMIT_EXCESS)
+            or np.abs(sim.data.qvel[:nq]).max() > DIVERGED_SPEED
+            or np.any(sim.data.qpos[:nq] < q_lo - DIVERGED_LIMIT_EXCESS)
+            or np.any(sim.data.qpos[:nq] > q_hi + DIVERGED_LIMIT_EXCESS)
         ):
             diverged = True
             n_rec = k + 1
@@ -164,13 +173,16 @@ def rollout(
         "t_total_ms": total_ms[:n_rec],
         "t_model_ms": model_ms[:n_rec],
     }
+    if episode.pendulum is not None:
+        extra["pendulum_angle"] = swing[:n_rec]
+    rigid = rigid_equivalent(episode.payload, episode.pendulum)
     ev_t = np.array([e.time for e in episode.events], dtype=float)
     ev_m = np.array([e.payload.mass for e in episode.events], dtype=float)
     record = EpisodeRecord(
         env_id=episode.env_id,
         traj_id=episode.traj_id,
-        payload_mass=episode.payload.mass,
-        payload_com=episode.payload.com_array,
+        payload_mass=rigid.mass,
+        payload_com=rigid.com_array,
         seed=episode.seed,
         q0=q_ref[0],
         t=t[:n_rec],

@@ -63,6 +63,11 @@ class EvalConfig:
             raise ConfigError(f"mode must be 'direct' or 'robot', got {self.mode!r}")
         if self.horizon < 1:
             raise ConfigError("horizon must be >= 1")
+        # Fail before any directory or episode is made (the policy would, much later).
+        if self.controller == "cadelac" and not self.run_dir:
+            raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+        if self.run_dir and not Path(self.run_dir).exists():
+            raise RunDirError(f"no run directory or checkpoint at {self.run_dir}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -80,7 +85,10 @@ def _run_chunk(config: EvalConfig, indices: list[int]) -> list[RolloutResult]:
         options=config.options,
     )
     policy = make_policy(config.controller, context)
-    sim = ArmSim(spec, config.sim, nominal=nominal)
+    # A scenario with a swinging payload needs the pendulum's hinges in the world.
+    needs_pendulum = any(episodes[i].pendulum is not None for i in indices)
+    sim_cfg = dataclasses.replace(config.sim, pendulum=True) if needs_pendulum else config.sim
+    sim = ArmSim(spec, sim_cfg, nominal=nominal)
     settings = RolloutSettings(mode=config.mode, horizon=config.horizon)  # type: ignore[arg-type]
     out = []
     for i in indices:

@@ -17,6 +17,7 @@ import numpy as np
 from cadelac.errors import ConfigError
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.robot.spec import RobotSpec
+from cadelac.sim.pendulum import PendulumPayload
 from cadelac.trajectories.excitation import ExcitationConfig, sample_excitation
 
 
@@ -36,7 +37,7 @@ class PayloadEvent:
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One evaluation episode."""
+    """One evaluation episode (``pendulum``: a swinging payload, beside the rigid one)."""
 
     env_id: int
     traj_id: int
@@ -46,6 +47,7 @@ class EpisodeSpec:
     payload: Payload = NO_PAYLOAD  # attached at t = 0
     events: tuple[PayloadEvent, ...] = field(default=())
     info: dict[str, Any] = field(default_factory=dict)
+    pendulum: PendulumPayload | None = None
 
     def payload_at(self, t: float) -> Payload:
         current = self.payload
@@ -221,3 +223,27 @@ def pick_place(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
     )
     duration = config.duration or 26.0
     return [EpisodeSpec(1, 0, config.seed, ref, duration, NO_PAYLOAD, events)]
+
+
+SWING_MASS = 2.0  # [kg]
+
+
+@register_scenario("swing")
+def swing(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
+    """The lemniscate (paper eq. 9) with a 2 kg weight swinging below the EE (beyond the paper).
+
+    The weight hangs on a 0.15 m passive, damped pendulum (:mod:`cadelac.sim.pendulum`), as
+    the strap let it in the paper's pick-and-place: its centre of mass moves relative to the
+    EE, so even a model that knows the mass sees a time-varying residual. The figure eight's
+    y component (1.4 Hz, up to 1.6 g) drives the pendulum near its 1.29 Hz natural frequency;
+    with the damping ratio 0.3 the strap stays below horizontal (about 1.3 rad at most under
+    the LQR; with 0.1 the weight swung over the top, which a strap cannot do).
+    """
+    base = _make_episodes("lemniscate", spec, config)[0]
+    pendulum = PendulumPayload(SWING_MASS)
+    info = {"mass": SWING_MASS, "pendulum_length": pendulum.length}
+    return [
+        EpisodeSpec(
+            1, 0, config.seed, base.reference, base.duration, NO_PAYLOAD, (), info, pendulum
+        )
+    ]

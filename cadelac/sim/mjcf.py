@@ -2,7 +2,8 @@
 
 Generating MuJoCo's model from the very same kinematic tree and inertias that the nominal
 model uses is what makes "nominal == simulator without payload" hold to round-off; the
-payload is a separate welded body whose mass and centre of mass are set at run time.
+payload is a separate welded body whose mass and centre of mass are set at run time (and,
+optionally, carries a passive pendulum: :mod:`cadelac.sim.pendulum`).
 Geometry is visual only (capsules, no contacts), so contacts never enter the dynamics.
 """
 
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
+from cadelac.sim.pendulum import pendulum_mjcf
 
 PAYLOAD_BODY = "payload"
 EE_SITE = "ee"
@@ -42,6 +45,7 @@ def build_mjcf(
     integrator: str = "Euler",
     joint_damping: float = 0.0,
     joint_frictionloss: float = 0.0,
+    pendulum: bool = False,
 ) -> str:
     """MJCF text of ``model`` with a payload body at frame ``ee_frame_id``.
 
@@ -52,6 +56,8 @@ def build_mjcf(
         integrator: MuJoCo integrator name (``Euler``, ``RK4``, ``implicitfast``).
         joint_damping: viscous damping per joint [N·m·s/rad] (an unmodelled effect; 0 = none).
         joint_frictionloss: dry friction per joint [N·m] (an unmodelled effect; 0 = none).
+        pendulum: also hang a passive 2-DOF pendulum from the payload body (see
+            :mod:`cadelac.sim.pendulum`); without it the text is exactly as before.
     """
     children: dict[int, list[int]] = {i: [] for i in range(model.njoints)}
     for j in range(1, model.njoints):
@@ -90,6 +96,8 @@ def build_mjcf(
                 f'{indent}    <geom type="sphere" size="0.03" contype="0" conaffinity="0" '
                 'rgba="0.8 0.3 0.2 1"/>'
             )
+            if pendulum:
+                lines.append(pendulum_mjcf(indent + "    "))
             lines.append(f"{indent}  </body>")
         for c in children[j]:
             lines.append(body_xml(c, indent + "  "))

@@ -2,7 +2,9 @@
 
 Physics runs at ``physics_dt`` (1 kHz by default); :meth:`ArmSim.step` holds a torque for one
 control period (zero-order hold, 50 Hz by default). The payload (mass [kg], centre of mass
-[m] in the EE frame) can be changed at any time, e.g. for pick and drop events.
+[m] in the EE frame) can be changed at any time, e.g. for pick and drop events. With
+``SimConfig(pendulum=True)`` the world also holds a passive swinging payload
+(:mod:`cadelac.sim.pendulum`); the arm's state ``q``, ``qd`` stays the ``nq`` arm joints.
 """
 
 from __future__ import annotations
@@ -18,6 +20,12 @@ from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.robot.spec import RobotSpec
 from cadelac.sim.mjcf import EE_SITE, PAYLOAD_BODY, build_mjcf
+from cadelac.sim.pendulum import (
+    EMPTY_ARMATURE,
+    PENDULUM_BODY,
+    PENDULUM_JOINTS,
+    PendulumPayload,
+)
 
 INTEGRATORS = ("Euler", "RK4", "implicitfast", "implicit")
 
@@ -34,6 +42,8 @@ class SimConfig:
         qd_noise_std: white measurement noise on qd [rad/s] (0 = exact).
         joint_damping: unmodelled viscous joint damping [N·m·s/rad].
         joint_frictionloss: unmodelled dry joint friction [N·m].
+        pendulum: add the passive pendulum's two hinges below the EE (massless until
+            :meth:`ArmSim.set_pendulum`); False keeps the model exactly the plain arm.
     """
 
     physics_dt: float = 1e-3
@@ -43,6 +53,7 @@ class SimConfig:
     qd_noise_std: float = 0.0
     joint_damping: float = 0.0
     joint_frictionloss: float = 0.0
+    pendulum: bool = False
 
     def __post_init__(self) -> None:
         if not self.physics_dt > 0 or not self.control_dt > 0:
@@ -96,6 +107,7 @@ class ArmSim:
             integrator=self.config.integrator,
             joint_damping=self.config.joint_damping,
             joint_frictionloss=self.config.joint_frictionloss,
+            pendulum=self.config.pendulum,
         )
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -107,16 +119,36 @@ class ArmSim:
         self.rng = np.random.default_rng(seed)
         self.payload = NO_PAYLOAD
         self.nq = spec.nq
+        self.pendulum: PendulumPayload | None = None
+        if self.config.pendulum:
+            self._pendulum_id = self.model.body(PENDULUM_BODY).id
+            self._pendulum_dofs = np.array(
+                [self.model.jnt_dofadr[self.model.joint(j).id] for j in PENDULUM_JOINTS]
+            )
+            self._pendulum_qpos = np.array(
+                [self.model.jnt_qposadr[self.model.joint(j).id] for j in PENDULUM_JOINTS]
+            )
+            self.model.body_sameframe[self._pendulum_id] = 0
+            self.set_pendulum(None)
 
     # --- state ------------------------------------------------------------------------------
     def reset(
-        self, q: np.ndarray, qd: np.ndarray | None = None, payload: Payload = NO_PAYLOAD
+        self,
+        q: np.ndarray,
+        qd: np.ndarray | None = None,
+        payload: Payload = NO_PAYLOAD,
+        pendulum: PendulumPayload | None = None,
     ) -> None:
-        """Put the arm at ``(q, qd)`` at time 0 with ``payload`` attached."""
+        """Put the arm at ``(q, qd)`` at time 0 with ``payload`` (and ``pendulum``) attached.
+
+        A pendulum starts hanging along the EE's z axis, at rest relative to the EE.
+        """
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = q
-        self.data.qvel[:] = 0.0 if qd is None else qd
+        self.data.qpos[: self.nq] = q
+        self.data.qvel[: self.nq] = 0.0 if qd is None else qd
         self.set_payload(payload)
+        if self.config.pendulum or pendulum is not None:
+            self.set_pendulum(pendulum)
         mujoco.mj_forward(self.model, self.data)
 
     def set_payload(self, payload: Payload) -> None:
@@ -127,19 +159,58 @@ class ArmSim:
         self.model.body_inertia[pid] = 0.0
         self.payload = payload
 
+    def set_pendulum(self, pendulum: PendulumPayload | None) -> None:
+        """Hang ``pendulum`` from the EE now (None or mass 0: the hinges stay, inert).
+
+        Raises:
+            ConfigError: a massive pendulum on a world built without ``SimConfig.pendulum``.
+        """
+        if not self.config.pendulum:
+            if pendulum is not None and pendulum.mass > 0:
+                raise ConfigError(
+                    "this world has no pendulum: build it with SimConfig(pendulum=True)"
+                )
+            return
+        m = self.model
+        pid, dofs = self._pendulum_id, self._pendulum_dofs
+        if pendulum is None or pendulum.mass == 0.0:
+            m.body_mass[pid] = 0.0
+            m.dof_damping[dofs] = 0.0
+            m.dof_armature[dofs] = EMPTY_ARMATURE
+            self.pendulum = None
+        else:
+            m.body_pos[pid] = pendulum.pivot
+            m.body_mass[pid] = pendulum.mass
+            m.body_ipos[pid] = (0.0, 0.0, pendulum.length)
+            m.dof_damping[dofs] = pendulum.damping
+            m.dof_armature[dofs] = 0.0
+            # Visual only: strap and bob follow the length.
+            strap, bob = m.geom(f"{PENDULUM_BODY}_strap").id, m.geom(f"{PENDULUM_BODY}_bob").id
+            m.geom_pos[strap] = (0.0, 0.0, pendulum.length / 2)
+            m.geom_size[strap, 1] = pendulum.length / 2
+            m.geom_pos[bob] = (0.0, 0.0, pendulum.length)
+            self.pendulum = pendulum
+        m.body_inertia[pid] = 0.0  # a point mass
+
+    def pendulum_angles(self) -> np.ndarray:
+        """The pendulum's hinge angles about the EE's x and y axes [rad] (zeros without one)."""
+        if not self.config.pendulum:
+            return np.zeros(2)
+        return self.data.qpos[self._pendulum_qpos].copy()
+
     @property
     def time(self) -> float:
         return float(self.data.time)
 
     @property
     def q(self) -> np.ndarray:
-        """True joint positions [rad]."""
-        return self.data.qpos.copy()
+        """True joint positions [rad] of the arm."""
+        return self.data.qpos[: self.nq].copy()
 
     @property
     def qd(self) -> np.ndarray:
-        """True joint velocities [rad/s]."""
-        return self.data.qvel.copy()
+        """True joint velocities [rad/s] of the arm."""
+        return self.data.qvel[: self.nq].copy()
 
     def measure(self) -> Measurement:
         """Joint state as a sensor reports it (with the configured white noise)."""
@@ -166,13 +237,13 @@ class ArmSim:
         if self.config.integrator == "RK4":
             # mj_RungeKutta leaves the last stage's acceleration in qacc, not the start's.
             mujoco.mj_forward(self.model, self.data)
-            qacc = self.data.qacc.copy()
+            qacc = self.data.qacc[: self.nq].copy()
             mujoco.mj_step(self.model, self.data, nstep=n)
             return qacc
         # With Euler/implicit integrators mj_step computes the acceleration of the state it
         # starts from, so the first sub-step's qacc is the acceleration at the sample time.
         mujoco.mj_step(self.model, self.data)
-        qacc = self.data.qacc.copy()
+        qacc = self.data.qacc[: self.nq].copy()
         if n > 1:
             mujoco.mj_step(self.model, self.data, nstep=n - 1)
         return qacc

@@ -1,0 +1,101 @@
+"""``cadelac eval`` through typer's CliRunner: tables on success, exit 2 on user errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cadelac_cli.main import app
+
+runner = CliRunner()
+TINY = ["--envs", "1", "--trajs", "1", "--duration", "0.4"]
+
+
+@pytest.fixture(autouse=True)
+def wide_console(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Rich wraps at the terminal width (80 under CliRunner); keep messages on one line.
+    monkeypatch.setenv("COLUMNS", "1000")
+
+
+def invoke(*args: str):  # type: ignore[no-untyped-def]
+    return runner.invoke(app, ["eval", *args])
+
+
+def fake_run(tmp_path: Path, dataset_seed: int) -> Path:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(f"dataset_seed: {dataset_seed}\nmodel: {{nz: 8}}\n")
+    return run
+
+
+def test_success_prints_the_tables(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = invoke("--controller", "lqr", *TINY, "--seed", "4", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    for text in (
+        "lqr on chirp (direct), 1 episodes, 0 diverged",
+        "position RMSE [rad]",
+        "velocity RMSE [rad/s]",
+        "residual-torque RMSE [N·m]",
+        "controller time [ms]",
+        f"results in {out}",
+    ):
+        assert text in r.output
+    res = json.loads((out / "eval_results.json").read_text())
+    assert res["config"]["scenario_config"]["seed"] == 4
+    assert res["config"]["scenario_config"]["duration"] == 0.4
+    # A second run into the same directory is refused, --force overwrites.
+    again = invoke("--controller", "lqr", *TINY, "--seed", "4", "--out", str(out))
+    assert again.exit_code == 2 and "--force" in again.output
+    forced = invoke("--controller", "lqr", *TINY, "--seed", "4", "--out", str(out), "--force")
+    assert forced.exit_code == 0, forced.output
+
+
+def test_robot_mode(tmp_path: Path) -> None:
+    r = invoke("--controller", "lqr", *TINY, "--mode", "robot", "--out", str(tmp_path / "r"))
+    assert r.exit_code == 0, r.output
+    assert "lqr on chirp (robot)" in r.output
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--controller", "pid"], "unknown controller 'pid'; available: cadelac, ekf, lqr"),
+        (["--controller", "lqr", "--scenario", "spiral"], "unknown scenario 'spiral'"),
+        (["--controller", "lqr", "--mode", "hybrid"], "mode must be 'direct' or 'robot'"),
+        (["--controller", "lqr", "--envs", "0"], "envs and trajs must be >= 1"),
+        (["--controller", "lqr", "--duration", "-1"], "duration must be > 0 s"),
+        (["--controller", "cadelac"], "the cadelac controller needs --run DIR"),
+    ],
+)
+def test_user_errors_exit_2_with_a_message(flags: list[str], message: str, tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = invoke(*TINY, *flags, "--out", str(out))  # the last of a repeated option wins
+    assert r.exit_code == 2, r.output
+    assert message in r.output
+    assert "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_eval_seed_equal_to_dataset_seed_is_refused(tmp_path: Path) -> None:
+    run = fake_run(tmp_path, dataset_seed=5)
+    out = tmp_path / "ev"
+    r = invoke("--controller", "lqr", "--run", str(run), "--seed", "5", *TINY, "--out", str(out))
+    assert r.exit_code == 2
+    assert "evaluation seed 5 equals the training dataset's seed" in r.output
+    assert not out.exists()
+    # Another seed passes the check (lqr itself ignores the run).
+    ok = invoke("--controller", "lqr", "--run", str(run), "--seed", "6", *TINY, "--out", str(out))
+    assert ok.exit_code == 0, ok.output
+
+
+def test_cadelac_with_a_missing_run_is_a_clear_error(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = invoke("--controller", "cadelac", "--run", str(tmp_path / "nope"), *TINY, "--out", str(out))
+    assert r.exit_code == 2, r.output
+    assert f"no run directory or checkpoint at {tmp_path / 'nope'}" in r.output
+    assert "Traceback" not in r.output
+    assert not out.exists()
