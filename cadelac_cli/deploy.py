@@ -123,6 +123,7 @@ def deploy_command(
             console.print(f"[bold]{escape(s['robot'])}[/], t = {s['time']:.3f} s")
             console.print(f"q  = {[round(v, 4) for v in s['q']]}")
             console.print(f"qd = {[round(v, 4) for v in s['qd']]}")
+            console.print(f"reference: {escape(s['reference_check'])}")
             console.print(f"guard: {escape(s['guard'])}; nothing was commanded")
             return
         d = s["deploy"]

@@ -523,7 +523,7 @@ class ThreadFeedForward(_SharedFeedForward):
             return
         self._stop.set()
         self._wake.set()
-        self._thread.join(timeout=5.0)
+        self._thread.join(timeout=1.0)  # a hung policy stays behind (daemon thread)
         self._thread = None
         sys.setswitchinterval(self._old_switch)
 

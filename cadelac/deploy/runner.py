@@ -240,7 +240,13 @@ def deploy(
     trained = check_run_robot(config, arm)
     limits = SafetyLimits.for_robot(spec, config.loop.safety)
     ref = _reference(config, spec)
-    check_reference(ref, limits)
+    try:
+        check_reference(ref, limits)
+        ref_check = "ok"
+    except ConfigError as exc:
+        if not config.dry_run:
+            raise
+        ref_check = str(exc)
     if config.payload is not None:
         payload = Payload(config.payload[0], config.payload[1])
     elif url.backend in ("sim", "mock"):
@@ -279,6 +285,7 @@ def deploy(
             "qd": state.qd.tolist(),
             "time": state.time,
             "guard": why or "ok",
+            "reference_check": ref_check,
             "reference_start": ref.evaluate(np.zeros(1))[0][0].tolist(),
         }
         return DeployOutput(None, summary, None, state)

@@ -1,7 +1,8 @@
-"""A mock robot for tests: decoupled unit-inertia joints, scripted faults, full command log.
+"""A mock robot for tests: simple dynamics, scripted faults, full command log.
 
-Each joint follows ``I qdd = tau - b qd`` (explicit Euler, 1 ms) with gravity compensated
-perfectly, i.e. the commanded torque is all that moves it. Tests can put the arm anywhere
+With a ``nominal`` model the arm follows its rigid-body dynamics with gravity compensated
+perfectly, ``qdd = ABA(q, qd, tau + g(q))``; without one each joint follows
+``I qdd = tau - b qd``. Semi-implicit Euler at 1 ms, no MuJoCo. Tests can put the arm anywhere
 (:meth:`MockRobot.teleport`), make a cycle raise (``fail_at``) and read every command sent.
 """
 
@@ -12,6 +13,7 @@ import numpy as np
 from cadelac.deploy.robots.base import JointCommand, Robot, RobotError, RobotState
 from cadelac.deploy.robots.pacing import Pacer
 from cadelac.deploy.safety import SafetyConfig
+from cadelac.robot.nominal import NominalModel
 from cadelac.robot.spec import RobotSpec
 
 
@@ -19,10 +21,11 @@ class MockRobot(Robot):
     """In-memory robot.
 
     Args:
-        inertia: joint inertia [kg·m²] (scalar or (nq,)).
+        inertia: joint inertia [kg·m²] (scalar or (nq,)), without ``nominal``.
         damping: viscous friction b [N·m·s/rad].
         realtime: pace to wall time (for threading tests).
         fail_at: raise :class:`RobotError` in this ``wait_cycle`` call (0-based), if set.
+        nominal: rigid-body model to simulate (gravity compensated perfectly).
     """
 
     backend = "mock"
@@ -37,6 +40,7 @@ class MockRobot(Robot):
         damping: float = 0.5,
         realtime: bool = False,
         fail_at: int | None = None,
+        nominal: NominalModel | None = None,
     ) -> None:
         super().__init__(spec, safety)
         self.realtime = realtime
@@ -46,6 +50,7 @@ class MockRobot(Robot):
         self.inertia = np.broadcast_to(np.asarray(inertia, dtype=float), (spec.nq,)).copy()
         self.damping = float(damping)
         self.fail_at = fail_at
+        self.nominal = nominal
         self.cycles = 0
         self.sent: list[np.ndarray] = []
         self.calls: list[str] = []
@@ -79,7 +84,11 @@ class MockRobot(Robot):
             self.cycles += 1
             raise RobotError("mock: scripted communication fault")
         self.cycles += 1
-        qdd = (self._tau - self.damping * self.qd) / self.inertia
+        if self.nominal is not None:
+            tau = self._tau + self.nominal.gravity(self.q) - self.damping * self.qd
+            qdd = self.nominal.aba(self.q, self.qd, tau)
+        else:
+            qdd = (self._tau - self.damping * self.qd) / self.inertia
         self.qd = self.qd + self.period * qdd
         self.q = self.q + self.period * self.qd
         self.t += self.period
