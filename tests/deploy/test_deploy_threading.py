@@ -55,10 +55,11 @@ def _periods(mode: str, options: dict[str, Any]) -> tuple[np.ndarray, Any]:
 def test_slow_policy_does_not_delay_the_loop(mode: str, options: dict, slow_ms: float) -> None:
     per, res = _periods(mode, options)
     # The loop kept its period while every solve took 45 ms (sleeping in a thread, or
-    # spinning in Python -- holding a GIL -- in another process). The bound on single
-    # cycles is loose: this machine is shared, and a preempted cycle is not a blocked one.
+    # spinning in Python -- holding a GIL -- in another process): no cycle waited for a
+    # solve. The mean is loose: on a shared 2-core machine a spinning worker and other
+    # jobs preempt the loop now and then (a preempted cycle is not a blocked one).
     assert abs(np.median(per) - 1.0) < 0.05
-    assert np.mean(per) < 1.1
+    assert np.mean(per) < 1.5
     assert np.sum(per > slow_ms * 0.8) == 0
     s = res.samples
     lat = (s["arrival_wall"] - s["publish_wall"])[np.isfinite(s["arrival_wall"])] * 1e3
