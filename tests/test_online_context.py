@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cadelac.errors import ConfigError
 from cadelac.online.context import ContextEstimator, LowPass, ResidualHistory
 from cadelac.robot import NominalModel, Payload, RobotSpec
 from cadelac.robot.residual import residual_samples
@@ -57,7 +58,7 @@ def test_lowpass_reset_and_arguments() -> None:
     out[:] = -1  # a copy, not the state
     assert f.y is not None and f.y[0] == 5.0
     for bad in [(0.0, DT), (2.0, 0.0), (-1.0, DT)]:
-        with pytest.raises(ValueError):
+        with pytest.raises(ConfigError):
             LowPass(*bad)
 
 

@@ -11,6 +11,7 @@ prediction model and in what they tell about the residual torque they expect:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +104,7 @@ class MPCPolicy:
         )
 
     def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        if self.name == "cadelac" and self._residual is not None:
+        if self.name == "cadelac" and self._residual is not None and self._z is not None:
             return np.asarray(self._residual(q, qd, qdd, self._z)).ravel()
         if self.name == "ekf":
             est = getattr(self.controller, "estimate", None)
@@ -120,5 +121,12 @@ class MPCPolicy:
         self.controller.model.set_payload(payload)  # type: ignore[attr-defined]
 
 
+def _factory(name: str) -> Callable[[PolicyContext], MPCPolicy]:
+    def make(context: PolicyContext) -> MPCPolicy:
+        return MPCPolicy(name, context)
+
+    return make
+
+
 for _name in ("nominal", "ekf", "cadelac", "oracle"):
-    register_policy(_name)(lambda ctx, _n=_name: MPCPolicy(_n, ctx))
+    register_policy(_name)(_factory(_name))

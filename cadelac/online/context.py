@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.residual import residual_sample
 
@@ -25,7 +26,7 @@ class LowPass:
 
     def __init__(self, cutoff_hz: float, dt: float) -> None:
         if not cutoff_hz > 0 or not dt > 0:
-            raise ValueError("cutoff and dt must be > 0")
+            raise ConfigError(f"low-pass cutoff ({cutoff_hz} Hz) and dt ({dt} s) must be > 0")
         self.alpha = dt / (dt + 1.0 / (2.0 * np.pi * cutoff_hz))
         self.y: np.ndarray | None = None
 
