@@ -150,7 +150,8 @@ def lemniscate(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
 
     ``p(t) = p_0 + r(t) [0, a_1 sin(ωt) cos(ωt), a_2 sin(ωt)]``, ``ω = 2π f_I``, with the
     amplitude ``r`` ramped from 0 to 1 over the first second so the arm starts at rest;
-    joint references by damped-least-squares IK at 100 Hz with the orientation held, and
+    joint references by damped-least-squares IK of the position at 100 Hz (the null space
+    keeps the home posture, so joint 7 stays still, as in the paper's experiment), and
     velocities/accelerations from a clamped cubic spline through them.
     """
     from cadelac.robot.nominal import NominalModel
@@ -167,7 +168,7 @@ def lemniscate(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
     path = np.tile(pose0.position, (t.size, 1))
     path[:, 1] += r * LEMNISCATE_A1 * np.sin(w * t) * np.cos(w * t)
     path[:, 2] += r * LEMNISCATE_A2 * np.sin(w * t)
-    q_path = solve_ik_path(nominal, path, pose0.rotation, q0)
+    q_path = solve_ik_path(nominal, path, pose0.rotation, q0, orientation=False)
     ref = SplineReference(t, q_path)
     episodes = []
     for i, mass in enumerate(config.masses):

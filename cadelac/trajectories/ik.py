@@ -27,8 +27,13 @@ def solve_ik(
     accept: float = 1e-5,
     max_iter: int = 100,
     nullspace_gain: float = 0.05,
+    orientation: bool = True,
 ) -> np.ndarray:
-    """Joint configuration placing the EE at ``(position [m], rotation)``; raises if unreachable."""
+    """Joint configuration placing the EE at ``(position [m], rotation)``; raises if unreachable.
+
+    With ``orientation=False`` only the position is solved (3 of 7 DOF), the null-space pull
+    keeping the rest of the posture — e.g. joint 7, which does not move the flange origin.
+    """
     q = np.array(q_init, dtype=float)
     q_rest = q if q_rest is None else q_rest
     target = pin.SE3(rotation, position)
@@ -43,10 +48,12 @@ def solve_ik(
                 current.rotation @ pin.log3(current.rotation.T @ target.rotation),
             ]
         )
+        J = nominal.ee_jacobian(q)
+        if not orientation:
+            err, J = err[:3], J[:3]
         if np.linalg.norm(err) < tol:
             return q
-        J = nominal.ee_jacobian(q)
-        JJt = J @ J.T + damping**2 * np.eye(6)
+        JJt = J @ J.T + damping**2 * np.eye(J.shape[0])
         dq = J.T @ np.linalg.solve(JJt, err)
         N = np.eye(nominal.nq) - J.T @ np.linalg.solve(JJt, J)
         dq += N @ (nullspace_gain * (q_rest - q))
@@ -65,11 +72,13 @@ def solve_ik_path(
     positions: np.ndarray,
     rotation: np.ndarray,
     q_init: np.ndarray,
+    *,
+    orientation: bool = True,
 ) -> np.ndarray:
-    """IK along a sampled path (T, 3) with a fixed orientation, warm-started point to point."""
+    """IK along a sampled path (T, 3), warm-started point to point (see :func:`solve_ik`)."""
     out = np.empty((positions.shape[0], nominal.nq))
     q = np.asarray(q_init, dtype=float)
     for i, p in enumerate(positions):
-        q = solve_ik(nominal, p, rotation, q, q_rest=q_init)
+        q = solve_ik(nominal, p, rotation, q, q_rest=q_init, orientation=orientation)
         out[i] = q
     return out

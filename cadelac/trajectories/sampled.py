@@ -14,7 +14,8 @@ class SplineReference:
 
     def __init__(self, t: np.ndarray, q: np.ndarray) -> None:
         self.t0, self.t1 = float(t[0]), float(t[-1])
-        self._spline = CubicSpline(t, q, axis=0, bc_type="clamped")
+        # not-a-knot: no artificial end conditions (a clamped end adds a spurious jerk there).
+        self._spline = CubicSpline(t, q, axis=0, bc_type="not-a-knot")
         self._q0, self._q1 = q[0].copy(), q[-1].copy()
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
