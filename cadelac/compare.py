@@ -30,14 +30,25 @@ class Table:
     lower_is_better: bool = True
     unit: str = ""
     paper_rows: dict[str, list[float]] = field(default_factory=dict)
+    excluded: set[str] = field(default_factory=set)  # controllers with diverged episodes
+    ranked: int | None = None  # only the first `ranked` columns get a best mark
 
     def __post_init__(self) -> None:
         self.paper_rows = {k: v for k, v in self.paper_rows.items() if isinstance(v, list)}
 
     def best(self) -> list[str | None]:
+        """Best controller per column; controllers with diverged episodes never win (their
+        metrics cover only the samples before divergence)."""
         out: list[str | None] = []
         for j in range(len(self.columns)):
-            vals = {k: v[j] for k, v in self.rows.items() if np.isfinite(v[j])}
+            if self.ranked is not None and j >= self.ranked:
+                out.append(None)
+                continue
+            vals = {
+                k: v[j]
+                for k, v in self.rows.items()
+                if np.isfinite(v[j]) and k not in self.excluded
+            }
             if not vals:
                 out.append(None)
                 continue
@@ -128,20 +139,26 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 strict=False,
             ):
                 t.paper_rows = {k: v for k, v in rows.items() if isinstance(v, list)}
+        diverged = {c for c, a in agg.items() if a["diverged"] > 0}
+        for t in tabs:
+            t.excluded = diverged
         if "nominal" in agg:
             base = agg["nominal"]["ee_rmse"]
             tabs.append(
                 Table(
                     "end-effector RMSE and reduction vs nominal MPC",
-                    ["EE RMSE [mm]", "reduction [%]"],
+                    ["EE RMSE [mm]", "reduction [%]", "diverged"],
                     {
                         c: [
                             1e3 * a["ee_rmse"],
                             100.0 * (1.0 - a["ee_rmse"] / base) if base > 0 else 0.0,
+                            float(a["diverged"]),
                         ]
                         for c, a in agg.items()
                     },
                     unit="",
+                    excluded=diverged,
+                    ranked=1,
                 )
             )
         out[scn] = tabs
@@ -165,8 +182,6 @@ def write_markdown(tables: dict[str, list[Table]], path: Path, figures: list[str
                 "|---" * (len(t.columns) + 1) + "|",
             ]
             best = t.best()
-            if t.title.startswith("end-effector"):
-                best = [best[0], None]
             for c, vals in sorted(t.rows.items()):
                 cells = [f"**{_fmt(v)}**" if best[j] == c else _fmt(v) for j, v in enumerate(vals)]
                 lines.append(f"| {c} | " + " | ".join(cells) + " |")

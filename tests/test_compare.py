@@ -121,7 +121,8 @@ def test_ee_reduction_against_nominal(report: Path, eval_dirs: list[Path]) -> No
     )
     for c in CONTROLLERS:
         e = res[c]["aggregate"]["ee_rmse"]
-        mm, red = (float(v.strip("*")) for v in rows[c])
+        mm, red, n_div = (float(v.strip("*")) for v in rows[c])
+        assert n_div == res[c]["aggregate"]["diverged"]
         assert mm == pytest.approx(1e3 * e, rel=1e-3)
         assert red == pytest.approx(100.0 * (1.0 - e / e_nom), rel=1e-3, abs=1e-3)
     assert float(rows["nominal"][1]) == 0.0
