@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all lint format typecheck bench clean
+.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,8 +33,16 @@ format: $(STAMP)
 	$(BIN)/ruff format cadelac cadelac_cli tests bench
 	$(BIN)/ruff check --fix cadelac cadelac_cli tests bench
 
-bench: $(STAMP)
+bench: bench-collect bench-train bench-mpc
+
+bench-collect: $(STAMP)
 	$(BIN)/python bench/bench_collect.py
+
+bench-train: $(STAMP)
+	$(BIN)/python bench/bench_train.py
+
+bench-mpc: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python bench/bench_mpc.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
