@@ -103,6 +103,13 @@ def loop_record(
     if n < 1:
         return None
     tau = _total_torque(c, gravity_compensated)[:n]
+    t = c["t"][:n]
+    if n > 1 and not np.all(np.diff(t) > 0):
+        # The backend repeated a robot time stamp (franky's state can lag a tick): time
+        # the cycles by the wall clock instead; t_robot stays in the extras.
+        track = np.flatnonzero(c["phase"][:n] == TRACK)
+        w0 = c["wall"][track[0]] if track.size else c["wall"][0]
+        t = c["wall"][:n] - w0
     res = residual_samples(nominal, c["q"][: n + 1], c["qd"][: n + 1], tau, result.period)
     extra = {
         k: np.asarray(c[k][:n], dtype=float)
@@ -128,7 +135,7 @@ def loop_record(
         payload_com=payload.com_array,
         seed=seed,
         q0=c["q"][0],
-        t=c["t"][:n],
+        t=t,
         q=c["q"][:n],
         qd=c["qd"][:n],
         qdd=res.qdd,
@@ -163,7 +170,8 @@ def episode_record(
     k + 1), ``tau_ff`` its answer to sample k (the held one if it skipped k).
     """
     c, s = result.cycles, result.samples
-    in_track = s["phase"] == TRACK
+    # A sample published in the cycle the loop stopped has no logged cycle: drop it.
+    in_track = (s["phase"] == TRACK) & (s["cycle"] < c["t"].size)
     cyc = s["cycle"][in_track]
     idx = np.flatnonzero(in_track)
     track_end = (

@@ -218,7 +218,8 @@ def run_loop(
     QA, QDA, _ = MinJerkSegments([(0.0, T_a, state.q.copy(), Q[0].copy())]).evaluate(
         np.arange(n_app) * P
     )
-    n_max = n_app + n_settle + n_track + 10
+    # Room for a robot clock that runs slower than the loop (a simulator behind real time).
+    n_max = 2 * (n_app + n_settle + n_track) + 2000
     buf = _Buffers(n_max, n_max // stride + 10, nq)
     zeros = np.zeros(nq)
     hold_q, hold_zero = Q[0].copy(), np.zeros((N + 1, nq))

@@ -1,7 +1,8 @@
 """What the arm tracks during a deploy: an evaluation scenario's episode or a reference file.
 
 Reference files hold joint positions over time; velocities and accelerations come from a
-clamped cubic spline through them (:class:`~cadelac.trajectories.sampled.SplineReference`):
+cubic spline through them with clamped ends (zero velocity: the move to the start ends at
+rest and the stop starts from the end), held at rest outside ``[0, t_end]``:
 
 * ``.npz`` with arrays ``t`` (T,) [s] and ``q`` (T, nq) [rad];
 * ``.csv`` with a header row ``t,<joint 1>,...,<joint nq>`` (any joint labels) and one row
@@ -30,9 +31,27 @@ from cadelac.evaluate.scenarios import (
 )
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.robot.spec import RobotSpec
-from cadelac.trajectories.sampled import SplineReference
 
 REFERENCE_SUFFIXES = (".npz", ".csv")
+
+
+class ClampedSpline:
+    """``q(t)`` through ``(t_i, q_i)`` with ``qd = 0`` at both ends; at rest outside."""
+
+    def __init__(self, t: np.ndarray, q: np.ndarray) -> None:
+        from scipy.interpolate import CubicSpline
+
+        self.t0, self.t1 = float(t[0]), float(t[-1])
+        self._spline = CubicSpline(t, q, axis=0, bc_type="clamped")
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tc = np.clip(t, self.t0, self.t1)
+        q, qd, qdd = self._spline(tc), self._spline(tc, 1), self._spline(tc, 2)
+        outside = (t < self.t0) | (t > self.t1)
+        qd[outside] = 0.0
+        qdd[outside] = 0.0
+        return q, qd, qdd
 
 
 @dataclass(frozen=True)
@@ -120,7 +139,7 @@ def file_reference(
     total = float(t[-1]) if duration is None else float(duration)
     if not total > 0:
         raise ConfigError("the reference must last > 0 s")
-    return DeployReference(name=Path(path).name, reference=SplineReference(t, q), duration=total)
+    return DeployReference(name=Path(path).name, reference=ClampedSpline(t, q), duration=total)
 
 
 def load_reference(

@@ -8,9 +8,12 @@ importing ``franky_sim`` (which imports MuJoCo and Pinocchio at load). Set
 ``CADELAC_FR3_URDF`` to use another FR3 URDF (e.g. the one a real robot reports through
 ``franky.Robot.model_urdf``); its joints must be named ``fr3_joint1..7``.
 
-Limits are the datasheet values in that URDF, except ``qd_max``: as for the Panda it is the
-paper's 2 rad/s reference bound (data-collection table), the hardware velocity limits are
-:data:`FR3_QD_HARDWARE`. The fingers are locked (their mass is merged into the hand).
+Joint position limits are the FR3 datasheet's (the libfranka documentation's), which are
+inside the URDF's mechanical ones on joints 1, 2, 4, 5, 6 and 7 (the URDF says ±2.9007 rad
+on joint 1, the arm stops at ±2.7437; MuJoCo Menagerie's FR3, which franky-sim simulates,
+uses the datasheet values). ``qd_max`` is, as for the Panda, the paper's 2 rad/s reference
+bound (data-collection table); the hardware velocity limits are :data:`FR3_QD_HARDWARE`.
+The fingers are locked (their mass is merged into the hand).
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ from pathlib import Path
 
 from cadelac.robot.spec import RobotSpec, register_robot
 
-FR3_Q_MIN = (-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508)
-FR3_Q_MAX = (2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508)
+FR3_Q_MIN = (-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159)
+FR3_Q_MAX = (2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159)
 FR3_QD_MAX = (2.0,) * 7
 FR3_QD_HARDWARE = (2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26)
 """Datasheet joint velocity limits [rad/s] (the deploy guard works below these)."""
