@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
+import yaml
 from rich.markup import escape
 from rich.table import Table
 
 from cadelac.deploy import DeployConfig, LoopConfig, SafetyConfig, deploy
+from cadelac.errors import ConfigError
 from cadelac_cli.common import cli_errors, console, err_console
 
 
@@ -31,6 +33,19 @@ def _timing_table(summary: dict) -> Table:
             escape(name), *(f"{s.get(k, float('nan')):.3f}" for k in ("p50", "p99", "max"))
         )
     return table
+
+
+def _options(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--option needs KEY=VALUE, got {item!r}")
+        try:
+            out[key] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--option {key}: not a YAML value ({exc})") from None
+    return out
 
 
 def deploy_command(
@@ -71,6 +86,10 @@ def deploy_command(
     stale_after: Annotated[
         float, typer.Option(help="Feed-forward age where the watchdog fades it [s].")
     ] = SafetyConfig.stale_after,
+    option: Annotated[
+        list[str] | None,
+        typer.Option("--option", "-o", help="Policy option KEY=VALUE (YAML value); repeatable."),
+    ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Connect and read the state; command nothing.")
     ] = False,
@@ -102,6 +121,7 @@ def deploy_command(
             feedforward=feedforward,
             dry_run=dry_run,
             loop=LoopConfig(safety=safety),
+            options=_options(option or []),
         )
         backend = robot.partition("://")[0]
         out_dir = out or Path("runs") / "deploy" / f"{controller}_{Path(reference).stem}_{backend}"

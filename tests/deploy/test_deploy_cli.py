@@ -26,3 +26,11 @@ def test_cli_errors_are_one_line() -> None:
     assert r.exit_code == 2 and "--robot must be" in r.output
     r = CliRunner().invoke(app, ["deploy", "--reference", "lemniscate", "--dry-run"])
     assert r.exit_code == 0  # a dry run does not check the reference's speed against the arm
+
+
+def test_cli_policy_options() -> None:
+    from cadelac_cli.deploy import _options
+
+    assert _options(["a=1", "b=[1, 2]", "c=x"]) == {"a": 1, "b": [1, 2], "c": "x"}
+    r = CliRunner().invoke(app, ["deploy", "--dry-run", "-o", "novalue"])
+    assert r.exit_code == 2 and "KEY=VALUE" in r.output
