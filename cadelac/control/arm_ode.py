@@ -7,7 +7,10 @@ z (nz)]``, all held constant over the horizon. The model is
 
     M(q) qdd = u + tau_ext - n(q, qd) - n~(q, qd, z),   M = H(q; payload) + H~(q, z)
 
-(``n = C qd + g`` nominal from the symbolic RNEA, ``n~ = c~ + g~`` the residual). With the
+(``n = C qd + g`` nominal from the symbolic RNEA, ``n~ = c~ + g~`` the residual). A
+parametric residual (weights as an input, see :mod:`cadelac.control.residual`) adds one
+last input ``theta`` (``n_theta``,) to every function built here; it is kept out of ``p``
+because it is set once per model, not per step. With the
 inverse dynamics ``ID(q, qd, a) = RNEA(q, qd, a) + tau~(q, qd, a, z)`` (affine in ``a``) the
 Jacobian follows from implicit differentiation at ``a = qdd``:
 
@@ -128,7 +131,8 @@ def cholesky_solve_sx(L: ca.SX, B: ca.SX) -> ca.SX:
 
 
 class ODEFunctions(NamedTuple):
-    """CasADi functions of the model (inputs by name in brackets).
+    """CasADi functions of the model (inputs by name in brackets; all take one more input
+    ``theta`` last when the residual is parametric).
 
     ``residual_jacobian`` and ``ode_frozen`` exist only for a model with a residual: the
     first gives ``J~ = ∂tau~/∂(q, qd)`` (nq, 2nq) at ``(q, qd)`` and ``a = qdd(q, qd, u)``,
@@ -136,10 +140,10 @@ class ODEFunctions(NamedTuple):
     ``d qdd/d(q, qd) = -M^-1 (∂RNEA/∂(q, qd) + J~)``.
     """
 
-    ode_jacobian: ca.Function  # (q, qd, u, p) -> (qdd, dqdd_dqd, dqdd_dq, Minv)
-    inverse_dynamics: ca.Function  # (q, qd, qdd, p) -> tau [N·m]
-    residual_jacobian: ca.Function | None = None  # (q, qd, u, p) -> J_res (nq, 2nq)
-    ode_frozen: ca.Function | None = None  # (q, qd, u, p, J_res) -> like ode_jacobian
+    ode_jacobian: ca.Function  # (q, qd, u, p[, theta]) -> (qdd, dqdd_dqd, dqdd_dq, Minv)
+    inverse_dynamics: ca.Function  # (q, qd, qdd, p[, theta]) -> tau [N·m]
+    residual_jacobian: ca.Function | None = None  # (q, qd, u, p[, theta]) -> J_res (nq, 2nq)
+    ode_frozen: ca.Function | None = None  # (q, qd, u, p, J_res[, theta]) -> like ode_jacobian
 
 
 class ArmODE:
@@ -160,6 +164,8 @@ class ArmODE:
         self.nx = 2 * self.nq
         self.nu = self.nq
         self.layout = ParameterLayout(self.nq, residual.nz if residual is not None else 0)
+        #: Size of the residual's weight input (0: no residual, or a constant one).
+        self.n_theta = residual.n_theta if residual is not None else 0
 
     @property
     def has_residual(self) -> bool:
@@ -183,8 +189,19 @@ class ArmODE:
             h.update(self.residual.fingerprint().encode())
         return h.hexdigest()
 
+    def _residual_tau(self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, theta: ca.SX) -> ca.SX:
+        assert self.residual is not None
+        extra = [theta] if self.n_theta else []
+        return self.residual.tau(q, qd, a, p[self.layout.z], *extra)
+
     def _inverse_dynamics_expr(
-        self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, with_residual: bool = True
+        self,
+        q: ca.SX,
+        qd: ca.SX,
+        a: ca.SX,
+        p: ca.SX,
+        theta: ca.SX,
+        with_residual: bool = True,
     ) -> ca.SX:
         lay = self.layout
         tau = rnea_expression(
@@ -197,7 +214,7 @@ class ArmODE:
             self.nominal.ee_frame_id,
         )
         if self.residual is not None and with_residual:
-            tau = tau + self.residual.tau(q, qd, a, p[lay.z])
+            tau = tau + self._residual_tau(q, qd, a, p, theta)
         return tau
 
     def build(self) -> ODEFunctions:
@@ -205,7 +222,10 @@ class ArmODE:
         nq, lay = self.nq, self.layout
         q, qd, u, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "u", "a"))
         p = ca.SX.sym("p", lay.size)
-        tau_id = self._inverse_dynamics_expr(q, qd, a, p)
+        theta = ca.SX.sym("theta", self.n_theta)
+        # The weight input only where there is one (the nominal functions keep 4 inputs).
+        th, th_name = ([theta], ["theta"]) if self.n_theta else ([], [])
+        tau_id = self._inverse_dynamics_expr(q, qd, a, p, theta)
         J = ca.jacobian(tau_id, ca.vertcat(q, qd, a))
         H = J[:, 2 * nq :]  # RNEA is affine in a, so this does not depend on a
         # n(q, qd) = ID(q, qd, 0) minus the external torque convention: ID includes residual.
@@ -219,37 +239,44 @@ class ArmODE:
         outs = ca.cse([qdd, dqdd_dqd, dqdd_dq, Minv])
         ode = ca.Function(
             "ode_jacobian",
-            [q, qd, u, p],
+            [q, qd, u, p, *th],
             outs,
-            ["q", "qd", "u", "p"],
+            ["q", "qd", "u", "p", *th_name],
             ["qdd", "dqdd_dqd", "dqdd_dq", "Minv"],
         )
         inv = ca.Function(
             "inverse_dynamics",
-            [q, qd, a, p],
+            [q, qd, a, p, *th],
             [ca.cse(tau_id)],
-            ["q", "qd", "qdd", "p"],
+            ["q", "qd", "qdd", "p", *th_name],
             ["tau"],
         )
         if self.residual is None:
             return ODEFunctions(ode, inv)
         # Frozen-residual-Jacobian variant: the residual's value (hence M, qdd) stays exact
         # at every RK4 point; only its Jacobian (~85 % of the residual's cost) is supplied.
-        tau_r = self.residual.tau(q, qd, a, p[lay.z])
-        J_r = ca.substitute(ca.jacobian(tau_r, ca.vertcat(q, qd)), a, qdd)
+        tau_r = self._residual_tau(q, qd, a, p, theta)
+        # Reverse mode (nq adjoint sweeps) gives a ~15 % smaller graph than ``jacobian``'s
+        # forward sweeps over the 2 nq inputs: less code to compile, fewer operations.
+        J_r = ca.jtimes(tau_r, ca.vertcat(q, qd), ca.SX.eye(nq), True).T
+        J_r = ca.substitute(J_r, a, qdd)
         res_jac = ca.Function(
-            "residual_jacobian", [q, qd, u, p], [ca.cse(J_r)], ["q", "qd", "u", "p"], ["J_res"]
+            "residual_jacobian",
+            [q, qd, u, p, *th],
+            [ca.cse(J_r)],
+            ["q", "qd", "u", "p", *th_name],
+            ["J_res"],
         )
         J_in = ca.SX.sym("J_res", nq, 2 * nq)
-        tau_n = self._inverse_dynamics_expr(q, qd, a, p, with_residual=False)
+        tau_n = self._inverse_dynamics_expr(q, qd, a, p, theta, with_residual=False)
         dID_n = ca.substitute(ca.jacobian(tau_n, ca.vertcat(q, qd)), a, qdd)
         sol_f = cholesky_solve_sx(L, ca.horzcat(-(dID_n + J_in), ca.SX.eye(nq)))
         outs_f = ca.cse([qdd, sol_f[:, nq : 2 * nq], sol_f[:, :nq], sol_f[:, 2 * nq :]])
         ode_frozen = ca.Function(
             "ode_frozen",
-            [q, qd, u, p, J_in],
+            [q, qd, u, p, J_in, *th],
             outs_f,
-            ["q", "qd", "u", "p", "J_res"],
+            ["q", "qd", "u", "p", "J_res", *th_name],
             ["qdd", "dqdd_dqd", "dqdd_dq", "Minv"],
         )
         return ODEFunctions(ode, inv, res_jac, ode_frozen)

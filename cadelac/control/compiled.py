@@ -4,7 +4,11 @@ The key hashes everything the code depends on (the model fingerprint, the horizo
 settings, compiler and flags, the CasADi version and the *source* of the modules that build
 the expressions), so a second start with the same model loads the ``.so`` in milliseconds
 without even building the symbolic graph. Libraries are written to a temporary name and
-renamed into place, so concurrent builders never see a half-written file.
+renamed into place, so no reader ever sees a half-written file; and a builder holds an
+exclusive lock (``fcntl.flock`` on ``<library>.lock``) while it compiles, so a second
+process wanting the same library (the evaluation's episode workers) waits for the first
+and loads its result instead of compiling it again. The lock is released by the OS if its
+holder dies, and a library found after waiting counts as cached.
 
 ``compile=False`` skips code generation and evaluates the functions in CasADi's virtual
 machine (slower, no compiler needed): what the fast tests use.
@@ -12,13 +16,14 @@ machine (slower, no compiler needed): what the fast tests use.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -26,6 +31,11 @@ from typing import NamedTuple
 import casadi as ca
 
 from cadelac.errors import CadelacError, ConfigError
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no inter-process lock
+    fcntl = None  # type: ignore[assignment]
 
 
 class CompilationError(CadelacError):
@@ -69,12 +79,27 @@ FAST_BUILD = BuildOptions(flags=("-O1",))
 class BuildInfo(NamedTuple):
     """What happened when the functions were obtained."""
 
-    cached: bool  # True: loaded an existing library
+    cached: bool  # True: loaded an existing library (possibly after waiting for its builder)
     key: str  # cache key (hex)
     path: Path | None  # the shared library (None in VM mode)
     build_s: float  # time to build the symbolic graph + generate C [s]
     compile_s: float  # time spent in the C compiler [s]
     load_s: float  # time to load the library [s]
+    wait_s: float = 0.0  # time spent waiting for another process building it [s]
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path) -> Iterator[float]:
+    """Hold an exclusive lock on ``path`` (created if missing); yields the wait time [s]."""
+    t0 = time.perf_counter()
+    with open(path, "a+b") as fh:
+        if fcntl is not None:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield time.perf_counter() - t0
+        finally:
+            if fcntl is not None:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def source_digest(files: Sequence[str | Path]) -> str:
@@ -128,40 +153,59 @@ def load_or_build(
     directory = options.resolved_cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     lib = directory / f"{prefix}_{key[:20]}.so"
-    build_s = compile_s = 0.0
+    build_s = compile_s = wait_s = 0.0
     cached = lib.exists()
     if not cached:
-        t0 = time.perf_counter()
-        fs = list(build())
-        with tempfile.TemporaryDirectory(prefix="cadelac_cg_") as tmp:
-            cname = f"{prefix}_{key[:20]}.c"
-            gen = ca.CodeGenerator(cname, {"with_header": False, "verbose": False})
-            for f in fs:
-                gen.add(f)
-            gen.generate(tmp + os.sep)
-            build_s = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            tmp_lib = Path(tmp) / "lib.so"
-            cmd = [
-                options.compiler,
-                "-shared",
-                "-fPIC",
-                *options.flags,
-                *(["-fopenmp"] if options.threads > 1 else []),
-                "-o",
-                str(tmp_lib),
-                str(Path(tmp) / cname),
-                "-lm",
-            ]
-            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if proc.returncode != 0:
-                raise CompilationError(
-                    f"compiling {cname} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
+        with _build_lock(lib.with_name(lib.name + ".lock")) as wait_s:
+            cached = lib.exists()  # another process built it while we waited
+            if not cached:
+                build_s, compile_s = _generate_and_compile(
+                    prefix, key, lib, build, options, directory
                 )
-            compile_s = time.perf_counter() - t1
-            staged = directory / f".{lib.name}.{os.getpid()}.tmp"
-            shutil.copyfile(tmp_lib, staged)
-            os.replace(staged, lib)
     t2 = time.perf_counter()
     out = {n: ca.external(n, str(lib)) for n in names}
-    return out, BuildInfo(cached, key, lib, build_s, compile_s, time.perf_counter() - t2)
+    return out, BuildInfo(cached, key, lib, build_s, compile_s, time.perf_counter() - t2, wait_s)
+
+
+def _generate_and_compile(
+    prefix: str,
+    key: str,
+    lib: Path,
+    build: Callable[[], Sequence[ca.Function]],
+    options: BuildOptions,
+    directory: Path,
+) -> tuple[float, float]:
+    """Generate C for ``build()``'s functions and compile it to ``lib`` (atomic rename);
+    returns (build_s, compile_s)."""
+    t0 = time.perf_counter()
+    fs = list(build())
+    with tempfile.TemporaryDirectory(prefix="cadelac_cg_") as tmp:
+        cname = f"{prefix}_{key[:20]}.c"
+        gen = ca.CodeGenerator(cname, {"with_header": False, "verbose": False})
+        for f in fs:
+            gen.add(f)
+        gen.generate(tmp + os.sep)
+        build_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        tmp_lib = Path(tmp) / "lib.so"
+        cmd = [
+            options.compiler,
+            "-shared",
+            "-fPIC",
+            *options.flags,
+            *(["-fopenmp"] if options.threads > 1 else []),
+            "-o",
+            str(tmp_lib),
+            str(Path(tmp) / cname),
+            "-lm",
+        ]
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise CompilationError(
+                f"compiling {cname} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
+            )
+        compile_s = time.perf_counter() - t1
+        staged = directory / f".{lib.name}.{os.getpid()}.tmp"
+        shutil.copyfile(tmp_lib, staged)
+        os.replace(staged, lib)
+    return build_s, compile_s

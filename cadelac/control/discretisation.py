@@ -31,10 +31,11 @@ def rk4_stage_function(
     steps: int = 1,
     frozen: tuple[ca.Function, ca.Function] | None = None,
 ) -> ca.Function:
-    """``F(x, u, p) -> (x_next, A, B)`` for one interval of ``dt`` [s] with ``steps`` RK4 steps.
+    """``F(x, u, p[, theta]) -> (x_next, A, B)`` for one interval of ``dt`` [s] with ``steps``
+    RK4 steps (``theta``: the residual's weights, when the ODE takes them as a 5th input).
 
     Args:
-        ode_jacobian: ``(q, qd, u, p) -> (qdd, dqdd_dqd, dqdd_dq, Minv)``.
+        ode_jacobian: ``(q, qd, u, p[, theta]) -> (qdd, dqdd_dqd, dqdd_dq, Minv)``.
         dt: interval length [s].
         steps: RK4 steps per interval (>= 1).
         frozen: ``(residual_jacobian, ode_frozen)``: evaluate the residual's Jacobian once
@@ -49,20 +50,21 @@ def rk4_stage_function(
     x = ca.MX.sym("x", nx)
     u = ca.MX.sym("u", nu)
     p = ca.MX.sym("p", n_p)
+    th = [ca.MX.sym("theta", ode_jacobian.size1_in(4))] if ode_jacobian.n_in() > 4 else []
     h = dt / steps
     eye_xu = ca.MX(ca.horzcat(ca.DM.eye(nx), ca.DM.zeros(nx, nu)))
 
     J_res: ca.MX | None = None
     if frozen is not None:
-        J_res = frozen[0](x[nq:], x[:nq], u, p)
+        J_res = frozen[0](x[nq:], x[:nq], u, p, *th)
 
     def f_and_s(xi: ca.MX, D: ca.MX | None) -> tuple[ca.MX, ca.MX]:
         qd, q = xi[:nq], xi[nq:]
         if frozen is None:
-            qdd, Fv, Fq, Minv = ode_jacobian(q, qd, u, p)
+            qdd, Fv, Fq, Minv = ode_jacobian(q, qd, u, p, *th)
         else:
             assert J_res is not None
-            qdd, Fv, Fq, Minv = frozen[1](q, qd, u, p, J_res)
+            qdd, Fv, Fq, Minv = frozen[1](q, qd, u, p, J_res, *th)
         k = ca.vertcat(qdd, qd)
         if D is None:  # D = [I 0]
             top = ca.horzcat(Fv, Fq, Minv)
@@ -90,5 +92,9 @@ def rk4_stage_function(
         xk = x_next
     assert G is not None
     return ca.Function(
-        "rk4_stage", [x, u, p], [xk, G[:, :nx], G[:, nx:]], ["x", "u", "p"], ["x_next", "A", "B"]
+        "rk4_stage",
+        [x, u, p, *th],
+        [xk, G[:, :nx], G[:, nx:]],
+        ["x", "u", "p", *(["theta"] if th else [])],
+        ["x_next", "A", "B"],
     )

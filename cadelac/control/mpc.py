@@ -123,7 +123,9 @@ class MPCController:
         self.U = np.zeros((N, self.nu))
         self.Xr = np.zeros((N + 1, self.nx))
         self._p = np.zeros(ode.layout.size)
-        self._consts = [ca.DM(s.Q), ca.DM(s.R), ca.DM(self.tau_max)]
+        # Q, R, tau_max and the residual's weights theta (size 0 unless parametric): built
+        # once, passed by reference at every call.
+        self._consts = [ca.DM(s.Q), ca.DM(s.R), ca.DM(self.tau_max), ca.DM(model.theta)]
         self._w_ff = 1.0 if s.torque_cost == "feedforward" else 0.0
         self._prep = fns["rti_prepare"]
         self._stage_fn = fns["rk4_stage"]
@@ -251,7 +253,7 @@ class MPCController:
         """The model's discrete step ``(x_next, A, B)`` at ``x = [qd, q]``, ``u`` [N·m] with
         parameters ``p`` (default: this step's), as numpy arrays."""
         pp = self._p if p is None else p
-        xn, A, B = self._stage_fn(x, u, pp)
+        xn, A, B = self._stage_fn(x, u, pp, self._consts[3])
         return np.asarray(xn).ravel(), np.asarray(A), np.asarray(B)
 
     # --- internals --------------------------------------------------------------------------

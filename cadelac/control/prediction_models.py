@@ -11,7 +11,9 @@ name           forward dynamics, M qdd = u + tau_ext - n              context pe
 
 All four are an :class:`~cadelac.control.arm_ode.ArmODE` plus a parameter vector; the
 nominal, ekf and oracle models share one compiled library (the payload and ``tau_ext``
-are parameters), so changing the oracle's payload between episodes costs nothing.
+are parameters), so changing the oracle's payload between episodes costs nothing. The
+CaDeLaC model's residual weights are, by default, an input too (``theta``, set once per
+model): every trained model of one architecture shares one compiled library.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from cadelac.control.arm_ode import ArmODE
-from cadelac.control.residual import ResidualFunctions
+from cadelac.control.residual import ResidualFunctions, ResidualWeights
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import NO_PAYLOAD, Payload
@@ -52,6 +54,12 @@ class PredictionModel(ABC):
     def gravity_model(self) -> NominalModel:
         """Pinocchio model whose gravity the PD fallback compensates."""
         return self.ode.nominal
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The residual's weights for a parametric residual, else an empty array."""
+        res = self.ode.residual
+        return np.zeros(0) if res is None or res.theta is None else res.theta
 
 
 class NominalPrediction(PredictionModel):
@@ -130,12 +138,18 @@ def build_prediction_model(
     nominal: NominalModel,
     residual: ResidualFunctions | None = None,
     payload: Payload = NO_PAYLOAD,
+    residual_weights: ResidualWeights = "parameter",
 ) -> PredictionModel:
-    """The prediction model ``name`` (nominal, ekf, cadelac, oracle) on the unloaded arm."""
+    """The prediction model ``name`` (nominal, ekf, cadelac, oracle) on the unloaded arm.
+
+    ``residual_weights``: the residual's form (see
+    :meth:`~cadelac.control.residual.ResidualFunctions.coerce`).
+    """
     if name == "cadelac":
         if residual is None:
             raise ConfigError("the 'cadelac' model needs a residual model")
-        return ResidualPrediction(ArmODE(nominal, ResidualFunctions.coerce(residual)))
+        res = ResidualFunctions.coerce(residual, residual_weights)
+        return ResidualPrediction(ArmODE(nominal, res))
     if residual is not None:
         raise ConfigError(f"the {name!r} model takes no residual")
     ode = ArmODE(nominal)

@@ -91,7 +91,10 @@ def _cadelac(
     _reject(kw, "cadelac")
     if residual is None:
         raise ConfigError("the 'cadelac' controller needs residual=... (the exported DeLaN)")
-    return MPCController(build_prediction_model("cadelac", nominal, residual=residual), settings)
+    model = build_prediction_model(
+        "cadelac", nominal, residual=residual, residual_weights=settings.residual_weights
+    )
+    return MPCController(model, settings)
 
 
 @register_controller("oracle")

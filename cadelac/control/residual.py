@@ -9,7 +9,16 @@ The trained context-aware residual DeLaN is exported (``cadelac.dynamics.casadi_
 
 with ``z`` (nz,) the context, held constant over the MPC horizon. :class:`ResidualFunctions`
 wraps exactly these four, checks their signatures, and gives them a content fingerprint for
-the compiled-model cache. :func:`random_delan_residual` builds a synthetic residual of the
+the compiled-model cache.
+
+Two forms: *constant* (the weights are numbers inside the expressions, so the generated code
+and its cache key change with every trained model) and *parametric* (each function takes
+the flattened weights ``theta`` as one more, last, input and :attr:`ResidualFunctions.theta`
+holds the model's values: the code, hence the compiled library, depends on the architecture
+only and one library serves every model of it). :meth:`ResidualFunctions.coerce` picks the
+form from the export object (``cadelac.dynamics.casadi_export``) and the MPC setting.
+
+:func:`random_delan_residual` builds a synthetic residual of the
 paper's architecture (tanh MLPs 30-20 on ``[cos q, sin q, z]``, ``L`` with softplus + eps
 diagonal) for tests and the benchmark; :func:`zero_residual` one whose terms are all zero.
 """
@@ -20,31 +29,48 @@ import hashlib
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
 
 from cadelac.errors import ConfigError
 
+ResidualWeights = Literal["parameter", "constant"]
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)
 class ResidualFunctions:
-    """The residual model as four CasADi Functions (see the module docstring)."""
+    """The residual model as four CasADi Functions (see the module docstring).
+
+    Attributes:
+        H, c, g, tau: the functions; with ``theta`` each takes it as its last input.
+        theta: the weights of the parametric form (read-only float64, (n_theta,)), or None
+            for the constant form.
+    """
 
     H: ca.Function
     c: ca.Function
     g: ca.Function
     tau: ca.Function
+    theta: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         nq = self.H.size1_out(0)
         nz = self.H.numel_in(1)
+        extra: list[int] = []
+        if self.theta is not None:
+            theta = np.array(self.theta, dtype=float).reshape(-1)
+            if not np.isfinite(theta).all():
+                raise ConfigError("residual weights theta are not finite")
+            theta.setflags(write=False)
+            object.__setattr__(self, "theta", theta)
+            extra = [theta.size]
         expected = {
-            "H_res": (self.H, [nq, nz], (nq, nq)),
-            "c_res": (self.c, [nq, nq, nz], (nq, 1)),
-            "g_res": (self.g, [nq, nz], (nq, 1)),
-            "tau_res": (self.tau, [nq, nq, nq, nz], (nq, 1)),
+            "H_res": (self.H, [nq, nz, *extra], (nq, nq)),
+            "c_res": (self.c, [nq, nq, nz, *extra], (nq, 1)),
+            "g_res": (self.g, [nq, nz, *extra], (nq, 1)),
+            "tau_res": (self.tau, [nq, nq, nq, nz, *extra], (nq, 1)),
         }
         for name, (f, n_in, out) in expected.items():
             if not isinstance(f, ca.Function):
@@ -64,23 +90,63 @@ class ResidualFunctions:
     def nz(self) -> int:
         return int(self.H.numel_in(1))
 
+    @property
+    def parametric(self) -> bool:
+        """Whether the weights are an input (``theta``) rather than constants."""
+        return self.theta is not None
+
+    @property
+    def n_theta(self) -> int:
+        return 0 if self.theta is None else int(self.theta.size)
+
     def fingerprint(self) -> str:
-        """SHA-256 of the four functions' serialisations (weights included)."""
+        """SHA-256 of the four functions' serialisations: the weights are included in the
+        constant form, not in the parametric one (there it identifies the architecture)."""
         h = hashlib.sha256()
+        h.update(b"parametric" if self.parametric else b"constant")
         for f in (self.H, self.c, self.g, self.tau):
             h.update(f.serialize().encode())
         return h.hexdigest()
 
+    def constant(self) -> ResidualFunctions:
+        """The constant form: ``theta`` substituted into the expressions (identity for a
+        constant residual)."""
+        if self.theta is None:
+            return self
+        theta = ca.DM(self.theta)
+
+        def bind(f: ca.Function) -> ca.Function:
+            args = f.sx_in()[:-1]
+            return ca.Function(
+                f.name(), args, [f(*args, theta)], f.name_in()[:-1], f.name_out()[:1]
+            )
+
+        return ResidualFunctions(bind(self.H), bind(self.c), bind(self.g), bind(self.tau))
+
     @classmethod
-    def coerce(cls, obj: Any) -> ResidualFunctions:
+    def coerce(cls, obj: Any, weights: ResidualWeights = "parameter") -> ResidualFunctions:
         """Accept a :class:`ResidualFunctions`, a mapping or an object with the four functions
-        under the names ``H_res, c_res, g_res, tau_res`` (or ``H, c, g, tau``).
+        under the names ``H_res, c_res, g_res, tau_res`` (or ``H, c, g, tau``), plus
+        ``theta`` for the parametric form.
+
+        Args:
+            obj: the residual model. An export object with a ``parametric()`` method (the
+                constant export of ``cadelac.dynamics.casadi_export``) is converted to the
+                parametric form when ``weights="parameter"``.
+            weights: the form wanted: ``"parameter"`` (weights as an input, where ``obj``
+                allows it; a residual given only as constant functions stays constant) or
+                ``"constant"`` (weights substituted).
 
         Raises:
-            ConfigError: when one of the four functions is missing.
+            ConfigError: when one of the four functions is missing, or on an unbound
+                parametric export (``theta`` None).
         """
+        if weights not in ("parameter", "constant"):
+            raise ConfigError(f"residual weights must be 'parameter' or 'constant': {weights!r}")
         if isinstance(obj, cls):
-            return obj
+            return obj.constant() if weights == "constant" else obj
+        if weights == "parameter" and callable(getattr(obj, "parametric", None)):
+            obj = obj.parametric()
 
         def get(*names: str) -> Any:
             for n in names:
@@ -90,9 +156,18 @@ class ResidualFunctions:
                     return getattr(obj, n)
             raise ConfigError(f"residual model lacks {names[0]} (got {type(obj).__name__})")
 
-        return cls(
-            H=get("H_res", "H"), c=get("c_res", "c"), g=get("g_res", "g"), tau=get("tau_res", "tau")
+        has_theta = ("theta" in obj) if isinstance(obj, dict) else hasattr(obj, "theta")
+        theta = get("theta") if has_theta else None
+        if has_theta and theta is None:
+            raise ConfigError("the parametric residual is not bound to weights (theta is None)")
+        out = cls(
+            H=get("H_res", "H"),
+            c=get("c_res", "c"),
+            g=get("g_res", "g"),
+            tau=get("tau_res", "tau"),
+            theta=theta,
         )
+        return out.constant() if weights == "constant" else out
 
 
 def _mlp(x: ca.SX, weights: Sequence[tuple[np.ndarray, np.ndarray]]) -> ca.SX:

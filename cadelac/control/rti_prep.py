@@ -1,22 +1,23 @@
 """The compiled preparation phase of a real-time iteration: linearise the horizon and emit the
 QP data (see :mod:`cadelac.control.ocp_qp` for the QP) in one C call.
 
-``rti_prepare(X, U, p, X_ref, A_ref, w_ff, Q, R, tau_max) -> (a, b, g, lbx, ubx, check,
-defect, U_ref)``
-evaluates the RK4 step and its Jacobians on all N intervals (``map``: serial, or OpenMP over
-stages) and scatters ``A_k, B_k`` straight into the QP's sparse constraint matrix ``a``, so
-nothing of size ~3500 crosses the CasADi/numpy boundary (that conversion costs ~0.3 ms,
-as much as the QP): the outputs go to HPIPM as CasADi matrices. ``check`` is the sum of all
-QP data (non-finite iff any entry is), ``defect = max |x_{k+1} - F(x_k, u_k)|``.
-Shapes: X (nx, N+1) with X[:, 0] the measured state, U (nu, N), p (np,), X_ref (nx, N+1),
-A_ref (nu, N) reference accelerations [rad/s²], Q (nx,), R (nu,), tau_max (nu,) [N·m].
-The torque reference is
-``U_ref = w_ff · sat(ID(q_ref, qd_ref, A_ref; p) - tau_ext)`` (w_ff = 0: the paper's
-``||u||_R``).
+``rti_prepare(X, U, p, X_ref, A_ref, w_ff, Q, R, tau_max, theta) -> (a, b, g, lbx, ubx,
+check, defect, U_ref)``
+evaluates the RK4 step and its Jacobians on all N intervals (N calls in sequence sharing
+``p`` and ``theta``, or an OpenMP ``map`` over stages) and scatters ``A_k, B_k`` straight
+into the QP's sparse constraint matrix ``a``, so nothing of size ~3500 crosses the
+CasADi/numpy boundary (that conversion costs ~0.3 ms, as much as the QP): the outputs go to
+HPIPM as CasADi matrices. ``check`` is the sum of all QP data (non-finite iff any entry is),
+``defect = max |x_{k+1} - F(x_k, u_k)|``. Shapes: X (nx, N+1) with X[:, 0] the measured
+state, U (nu, N), p (np,), X_ref (nx, N+1), A_ref (nu, N) reference accelerations [rad/s²],
+Q (nx,), R (nu,), tau_max (nu,) [N·m], theta (n_theta,) the weights of a parametric residual
+(size 0 for the others): set once per model, so the library of a parametric residual serves
+every model of its architecture. The torque reference is ``U_ref = w_ff · sat(ID(q_ref,
+qd_ref, A_ref; p) - tau_ext)`` (w_ff = 0: the paper's ``||u||_R``).
 
-Also built: ``rk4_stage(x, u, p) -> (x_next, A, B)`` (one interval, used by the EKF and the
-tests) and ``inverse_dynamics_h(Q, QD, QDD, p) -> TAU`` (the model's inverse dynamics on N
-points, for a feed-forward torque reference).
+Also built: ``rk4_stage(x, u, p, theta) -> (x_next, A, B)`` (one interval, used by the EKF
+and the tests) and ``inverse_dynamics_h(Q, QD, QDD, p, theta) -> TAU`` (the model's inverse
+dynamics on N points, for a feed-forward torque reference).
 """
 
 from __future__ import annotations
@@ -29,6 +30,21 @@ from cadelac.control.arm_ode import ArmODE
 from cadelac.control.compiled import BuildInfo, BuildOptions, load_or_build, source_digest
 from cadelac.control.discretisation import rk4_stage_function
 from cadelac.control.ocp_qp import OcpQpLayout
+
+
+def _over_stages(
+    f: ca.Function, N: int, threads: int, varying: list[ca.MX], shared: list[ca.MX]
+) -> list[ca.MX]:
+    """``f`` on N points: ``varying`` inputs by column (n, N), ``shared`` the same for all;
+    outputs horizontally concatenated. Serially as N calls reading the shared inputs in
+    place (a ``map`` would copy them N times: ~3400 weights of a parametric residual),
+    with OpenMP as a ``map`` (shared inputs repeated)."""
+    if threads > 1:
+        mapped = f.map(N, "openmp")
+        return list(mapped(*varying, *(ca.repmat(v, 1, N) for v in shared)))
+    calls = [f.call([*(v[:, k] for v in varying), *shared]) for k in range(N)]
+    return [ca.horzcat(*(c[i] for c in calls)) for i in range(f.n_out())]
+
 
 PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h")
 
@@ -70,7 +86,7 @@ def build_prep_functions(
         assert fns.ode_frozen is not None
         frozen = (fns.residual_jacobian, fns.ode_frozen)
     stage = rk4_stage_function(fns.ode_jacobian, dt, steps, frozen)
-    nx, nu, n_p = ode.nx, ode.nu, ode.layout.size
+    nx, nu, n_p, n_th = ode.nx, ode.nu, ode.layout.size, ode.n_theta
     layout = OcpQpLayout(N, nx, nu)
     _, a_src = layout.constraint_structure()
 
@@ -83,16 +99,17 @@ def build_prep_functions(
     Qw = ca.MX.sym("Q", nx)
     Rw = ca.MX.sym("R", nu)
     tmax = ca.MX.sym("tau_max", nu)
+    theta = ca.MX.sym("theta", n_th)
+    th = [theta] if n_th else []  # only the functions of a parametric residual take it
 
     # Feed-forward torque reference u_ref = w_ff · sat(ID(q_ref, qd_ref, qdd_ref; p)).
-    inv = fns.inverse_dynamics.map(N, "serial")
+    inv = fns.inverse_dynamics
     # The model is M qdd = u + tau_ext - n, so the input it needs is ID - tau_ext.
-    tau_id = inv(Xr[nu:, :N], Xr[:nu, :N], Ar, ca.repmat(p, 1, N))
+    (tau_id,) = _over_stages(inv, N, 1, [Xr[nu:, :N], Xr[:nu, :N], Ar], [p, *th])
     tau_id = tau_id - ca.repmat(p[ode.layout.tau_ext], 1, N)
     sat = ca.fmin(ca.fmax(tau_id, -ca.repmat(tmax, 1, N)), ca.repmat(tmax, 1, N))
     Ur = w_ff * sat
-    mapped = stage.map(N, "openmp" if threads > 1 else "serial")
-    Xn, A_all, B_all = mapped(X[:, :N], U, ca.repmat(p, 1, N))
+    Xn, A_all, B_all = _over_stages(stage, N, threads, [X[:, :N], U], [p, *th])
     vals = ca.vertcat(ca.vec(A_all), ca.vec(B_all), ca.MX(-1.0))
     a_nz = vals[[int(i) for i in a_src]]
     b = ca.vec(X[:, 1:] - Xn)
@@ -109,23 +126,27 @@ def build_prep_functions(
     defect = ca.mmax(ca.fabs(b))
     prep = ca.Function(
         "rti_prepare",
-        [X, U, p, Xr, Ar, w_ff, Qw, Rw, tmax],
+        [X, U, p, Xr, Ar, w_ff, Qw, Rw, tmax, theta],
         [a, b, g, lbx, ubx, check, defect, Ur],
-        ["X", "U", "p", "X_ref", "A_ref", "w_ff", "Q", "R", "tau_max"],
+        ["X", "U", "p", "X_ref", "A_ref", "w_ff", "Q", "R", "tau_max", "theta"],
         ["a", "b", "g", "lbx", "ubx", "check", "defect", "U_ref"],
     )
     Qs, QDs, QDDs = (ca.MX.sym(n, ode.nq, N) for n in ("Q", "QD", "QDD"))
     inv_h = ca.Function(
         "inverse_dynamics_h",
-        [Qs, QDs, QDDs, p],
-        [inv(Qs, QDs, QDDs, ca.repmat(p, 1, N))],
-        ["Q", "QD", "QDD", "p"],
+        [Qs, QDs, QDDs, p, theta],
+        _over_stages(inv, N, 1, [Qs, QDs, QDDs], [p, *th]),
+        ["Q", "QD", "QDD", "p", "theta"],
         ["TAU"],
     )
     # The stage function again under its own (exported) name.
     xs, us, ps = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", n_p)
     stage_f = ca.Function(
-        "rk4_stage", [xs, us, ps], list(stage(xs, us, ps)), ["x", "u", "p"], ["x_next", "A", "B"]
+        "rk4_stage",
+        [xs, us, ps, theta],
+        list(stage(xs, us, ps, *th)),
+        ["x", "u", "p", "theta"],
+        ["x_next", "A", "B"],
     )
     return [prep, stage_f, inv_h]
 
@@ -140,8 +161,9 @@ def load_prep_functions(
 ) -> tuple[dict[str, ca.Function], BuildInfo]:
     """The functions of :data:`PREP_NAMES` from the cache, or generated and compiled once.
 
-    The cache key covers the model fingerprint, N, dt, steps, the sensitivity mode, the
-    OpenMP thread count, compiler flags and the generator's source code.
+    The cache key covers the model fingerprint (for a parametric residual: its
+    architecture, not its weights), N, dt, steps, the sensitivity mode, the OpenMP thread
+    count, compiler flags and the generator's source code.
     """
     frozen = bool(frozen_residual_jacobian and ode.has_residual)
     parts = [

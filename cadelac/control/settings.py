@@ -20,6 +20,7 @@ from cadelac.errors import ConfigError
 
 TorqueCost = Literal["absolute", "feedforward"]
 ResidualSensitivity = Literal["exact", "frozen"]
+ResidualWeights = Literal["parameter", "constant"]
 
 PAPER_Q_VELOCITY = (100.0,) * 4 + (50.0,) * 3
 PAPER_Q_POSITION = (1e3,) * 4 + (500.0,) * 3
@@ -56,6 +57,14 @@ class MPCSettings:
             and the RTI fixed point's feasibility, stay exact); 2.4x faster CaDeLaC steps
             and, on a 300-step closed loop, torques within 8e-5 N·m of ``"exact"`` (the
             exact RK4 sensitivities, checked against finite differences in the tests).
+        residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
+            input of the compiled model code, so its library (and cache key) depends on
+            the architecture only and a retrained model starts from the cache in about a
+            second instead of recompiling (~60-100 s at -O2 here); the iteration time is
+            the same as with ``"constant"`` within the measurement noise (see
+            ``bench/bench_mpc.py``). ``"constant"`` bakes the weights into the C code (one
+            library per trained model). A residual given only as functions (no weights)
+            stays constant.
         first_iterations: SQP iterations on the first step after a reset (cold start).
         qp_mode, qp_max_iter, qp_tol: HPIPM's mode ("speed_abs", "speed", "balance",
             "robust"), iteration limit and residual tolerance (None: the mode's default;
@@ -74,6 +83,7 @@ class MPCSettings:
     torque_cost: TorqueCost = "feedforward"
     integrator_steps: int = 1
     residual_sensitivity: ResidualSensitivity = "frozen"
+    residual_weights: ResidualWeights = "parameter"
     first_iterations: int = 3
     qp_mode: str = "speed"
     qp_max_iter: int = 50
@@ -96,6 +106,10 @@ class MPCSettings:
         if self.residual_sensitivity not in ("exact", "frozen"):
             raise ConfigError(
                 f"residual_sensitivity must be exact|frozen: {self.residual_sensitivity}"
+            )
+        if self.residual_weights not in ("parameter", "constant"):
+            raise ConfigError(
+                f"residual_weights must be parameter|constant: {self.residual_weights}"
             )
         if self.qp_mode not in ("speed_abs", "speed", "balance", "robust"):
             raise ConfigError(f"unknown HPIPM mode {self.qp_mode!r}")
