@@ -122,7 +122,13 @@ def test_predicted_residual_uses_the_context_of_that_step(
     sim: ArmSim, panda_nominal: NominalModel, chirp_episode: EpisodeSpec
 ) -> None:
     spy = SpyPolicy(panda_nominal)
-    r = rollout(sim, panda_nominal, spy, replace(chirp_episode, duration=0.2), RolloutSettings())
+    r = rollout(
+        sim,
+        panda_nominal,
+        spy,
+        replace(chirp_episode, duration=0.2),
+        RolloutSettings(warmup_steps=0),
+    )
     # Sample j is predicted after j + 1 decisions: with the context used at step j.
     np.testing.assert_array_equal(r.record.extra_arrays["tau_pred"][:, 0], np.arange(1, 11))
     # tau_prev is the torque applied over the previous period (none at k = 0).
@@ -142,7 +148,7 @@ def test_payload_events_change_the_load_at_their_sample(
         events=(PayloadEvent(0.3, pick), PayloadEvent(0.7, NO_PAYLOAD)),
     )
     spy = SpyPolicy(panda_nominal)
-    r = rollout(sim, panda_nominal, spy, ep, RolloutSettings())
+    r = rollout(sim, panda_nominal, spy, ep, RolloutSettings(warmup_steps=0))
     mass = r.record.extra_arrays["payload_mass_t"]
     expected = np.where((np.arange(50) >= 15) & (np.arange(50) < 35), 2.0, 0.0)
     np.testing.assert_array_equal(mass, expected)
@@ -227,10 +233,10 @@ def swing_runs(
     (ep,) = make_episodes("swing", panda_spec, ScenarioConfig(duration=2.0))
     sim = ArmSim(panda_spec, SimConfig(pendulum=True), nominal=panda_nominal)
     lqr = make_policy("lqr", PolicyContext(panda_nominal, DT, 12))
-    swinging = rollout(sim, panda_nominal, lqr, ep, RolloutSettings())
+    swinging = rollout(sim, panda_nominal, lqr, ep, RolloutSettings(warmup_steps=0))
     # The same weight clamped at the pivot: the rigid model a payload-aware controller has.
     rigid = replace(ep, pendulum=None, payload=ep.pendulum.as_rigid())  # type: ignore[union-attr]
-    return swinging, rollout(sim, panda_nominal, lqr, rigid, RolloutSettings())
+    return swinging, rollout(sim, panda_nominal, lqr, rigid, RolloutSettings(warmup_steps=0))
 
 
 def test_swing_pendulum_swings_and_the_residual_varies(

@@ -68,11 +68,24 @@ class MPCPolicy:
             payload=NO_PAYLOAD if name == "oracle" else None,
             nominal=self.nominal,
         )
+        # Until the history holds n_h measured samples the encoder would see padding it was
+        # never trained on, and a context from it can ask for absurd residual torques (seen:
+        # -45 N·m on joint 7 at rest). CaDeLaC therefore starts as the nominal MPC ("no
+        # evidence, no residual") and switches once the window is full.
+        self._warmup = (
+            make_controller("nominal", self.nominal.spec, settings=settings, nominal=self.nominal)
+            if name == "cadelac"
+            else None
+        )
+        self._warm = False
 
     def reset(self, q: np.ndarray, qd: np.ndarray) -> None:
         self.controller.reset(q, qd)
         if self.context is not None:
             self.context.reset()
+        if self._warmup is not None:
+            self._warmup.reset(q, qd)
+            self._warm = False
 
     def act(
         self,
@@ -92,8 +105,15 @@ class MPCPolicy:
         if self.name == "ekf" and tau_prev is not None:
             self.controller.set_applied_torque(tau_prev)  # type: ignore[attr-defined]
         t_ctx = time.perf_counter() - t0
+        controller = self.controller
+        if self._warmup is not None and self.context is not None:
+            if not self._warm and self.context.history.full:
+                self._warm = True
+                self.controller.reset(q, qd)
+            if not self._warm:
+                controller, z = self._warmup, None
         # The MPC takes one reference acceleration per interval (N), not per node (N + 1).
-        out = self.controller.step(q, qd, q_ref, qd_ref, z=z, qdd_ref=qdd_ref[:-1])
+        out = controller.step(q, qd, q_ref, qd_ref, z=z, qdd_ref=qdd_ref[:-1])
         return PolicyStep(
             tau=out.tau,
             total_ms=1e3 * (out.t_total + t_ctx),
@@ -104,6 +124,8 @@ class MPCPolicy:
         )
 
     def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        if self._warmup is not None and not self._warm:
+            return np.zeros(self.nominal.nq)  # the nominal MPC was in charge
         if self.name == "cadelac" and self._residual is not None and self._z is not None:
             return np.asarray(self._residual(q, qd, qdd, self._z)).ravel()
         if self.name == "ekf":

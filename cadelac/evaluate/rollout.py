@@ -47,6 +47,10 @@ class RolloutSettings:
     horizon: int = 12
     kp: tuple[float, ...] = PAPER_KP
     kd: tuple[float, ...] = PAPER_KD
+    # Control steps run before t = 0 on the reference at negative times (at rest for the
+    # task scenarios, the periodic excitation for chirp), so that a history-based policy
+    # starts the scored part with a full window; excluded from the log and the metrics.
+    warmup_steps: int = 15
 
 
 @dataclass
@@ -69,9 +73,10 @@ def rollout(
     """Run ``episode`` with ``policy`` in ``sim`` and log it in the dataset format."""
     dt = sim.config.control_dt
     nq = sim.nq
-    T = round(episode.duration / dt)
+    W = settings.warmup_steps
+    T = round(episode.duration / dt) + W  # steps simulated, warm-up included
     N = settings.horizon
-    t = np.arange(T + N + 1) * dt
+    t = (np.arange(T + N + 1) - W) * dt
     q_ref, qd_ref, qdd_ref = episode.reference.evaluate(t)
     q_lo, q_hi = nominal.spec.q_lower, nominal.spec.q_upper
     tau_max = nominal.spec.tau_limit
@@ -111,7 +116,7 @@ def rollout(
             tau_pred[k - 1] = policy.predicted_residual(q[k - 1], qd[k - 1], qdd_prev)
         if k == T:
             break
-        while events and events[0].time <= k * dt + 1e-12:
+        while events and events[0].time <= t[k] + 1e-12:
             ev = events.pop(0)
             sim.set_payload(ev.payload)
             policy.set_true_payload(rigid_equivalent(ev.payload, episode.pendulum))
@@ -129,14 +134,15 @@ def rollout(
         u = np.clip(np.nan_to_num(step.tau), -tau_max, tau_max)
         tau_ff[k] = u
         total_ms[k], model_ms[k] = step.total_ms, step.model_ms
-        fallbacks += bool(step.fallback)
-        statuses[step.status] = statuses.get(step.status, 0) + 1
+        if k >= W:  # counts, like the metrics, cover the scored part only
+            fallbacks += bool(step.fallback)
+            statuses[step.status] = statuses.get(step.status, 0) + 1
         if settings.mode == "direct":
             qdd_true[k] = sim.step(u)
             tau[k] = u
         else:
             # 1 kHz PD around the reference at the inner-loop times, MPC feed-forward held.
-            qr, qdr, _ = episode.reference.evaluate(k * dt + fine_t)
+            qr, qdr, _ = episode.reference.evaluate(t[k] + fine_t)
             applied = np.zeros(nq)
             for i in range(substeps):
                 q_i, qd_i = sim.data.qpos[:nq], sim.data.qvel[:nq]
@@ -161,20 +167,23 @@ def rollout(
             qd[k + 1] = np.nan_to_num(meas.qd)
             break
 
-    q, qd = q[: n_rec + 1], qd[: n_rec + 1]
-    res = residual_samples(nominal, q, qd, tau[:n_rec], dt)
-    ee_ref = nominal.ee_position_batch(q_ref[:n_rec])
+    # Scored samples: from t = 0 on (unless the rollout diverged within the warm-up).
+    s0 = W if n_rec > W else 0
+    sl = slice(s0, n_rec)
+    q, qd = q[s0 : n_rec + 1], qd[s0 : n_rec + 1]
+    res = residual_samples(nominal, q, qd, tau[sl], dt)
+    ee_ref = nominal.ee_position_batch(q_ref[sl])
     extra = {
-        "tau_pred": tau_pred[:n_rec],
-        "tau_ff": tau_ff[:n_rec],
-        "ee_pos": ee_pos[:n_rec],
+        "tau_pred": tau_pred[sl],
+        "tau_ff": tau_ff[sl],
+        "ee_pos": ee_pos[sl],
         "ee_ref": ee_ref,
-        "payload_mass_t": mass[:n_rec],
-        "t_total_ms": total_ms[:n_rec],
-        "t_model_ms": model_ms[:n_rec],
+        "payload_mass_t": mass[sl],
+        "t_total_ms": total_ms[sl],
+        "t_model_ms": model_ms[sl],
     }
     if episode.pendulum is not None:
-        extra["pendulum_angle"] = swing[:n_rec]
+        extra["pendulum_angle"] = swing[sl]
     rigid = rigid_equivalent(episode.payload, episode.pendulum)
     ev_t = np.array([e.time for e in episode.events], dtype=float)
     ev_m = np.array([e.payload.mass for e in episode.events], dtype=float)
@@ -184,18 +193,18 @@ def rollout(
         payload_mass=rigid.mass,
         payload_com=rigid.com_array,
         seed=episode.seed,
-        q0=q_ref[0],
-        t=t[:n_rec],
+        q0=q_ref[s0],
+        t=t[sl],
         q=q[:-1],
         qd=qd[:-1],
         qdd=res.qdd,
-        qdd_true=qdd_true[:n_rec],
-        tau=tau[:n_rec],
+        qdd_true=qdd_true[sl],
+        tau=tau[sl],
         tau_nom=res.tau_nom,
         tau_res=res.tau_res,
-        q_ref=q_ref[:n_rec],
-        qd_ref=qd_ref[:n_rec],
-        qdd_ref=qdd_ref[:n_rec],
+        q_ref=q_ref[sl],
+        qd_ref=qd_ref[sl],
+        qdd_ref=qdd_ref[sl],
         extra_arrays=extra,
         extra_attrs={
             "diverged": diverged,
@@ -206,4 +215,4 @@ def rollout(
             "fallbacks": fallbacks,
         },
     )
-    return RolloutResult(record, diverged, total_ms[:n_rec], model_ms[:n_rec], fallbacks, statuses)
+    return RolloutResult(record, diverged, total_ms[sl], model_ms[sl], fallbacks, statuses)

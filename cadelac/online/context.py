@@ -59,6 +59,11 @@ class ResidualHistory:
             self.rows.append(np.concatenate([q0, qd0, res]))
         self._prev = (np.array(q, dtype=float), np.array(qd, dtype=float))
 
+    @property
+    def full(self) -> bool:
+        """Whether the window holds n_h measured samples (no padding)."""
+        return len(self.rows) == self.n
+
     def window(self) -> np.ndarray | None:
         """(n_h, 3 nq), padded with the oldest row; None before the first residual."""
         if not self.rows:
