@@ -39,7 +39,7 @@ def compare_command(
                         ),
                     )
                 console.print(rt)
-        console.print(f"report: [bold]{report}[/]")
+        console.print(f"report: [bold]{report}[/]", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

@@ -23,7 +23,7 @@ def demo_command(
         rep = run_demo(out, workers=workers, force=force, log=console.print)
         for s in rep.skipped:
             console.print(f"[yellow]skipped:[/] {s}")
-        console.print(f"report: [bold]{rep.report}[/]")
+        console.print(f"report: [bold]{rep.report}[/]", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

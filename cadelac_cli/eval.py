@@ -99,7 +99,7 @@ def eval_command(
             progress.stop()
         console.print(results_table(result.results))
         console.print(timing_table(result.results))
-        console.print(f"results in [bold]{out_dir}[/]")
+        console.print(f"results in [bold]{out_dir}[/]", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
