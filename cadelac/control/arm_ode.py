@@ -153,13 +153,20 @@ class ArmODE:
     differ only in ``p``); one with a residual serves CaDeLaC.
     """
 
-    def __init__(self, nominal: NominalModel, residual: ResidualFunctions | None = None) -> None:
+    def __init__(
+        self,
+        nominal: NominalModel,
+        residual: ResidualFunctions | None = None,
+        inertia_scale: float = 1.0,
+    ) -> None:
         if not nominal.payload.is_empty:
             raise ConfigError("build ArmODE on the unloaded arm; the payload is a parameter")
         if residual is not None and residual.nq != nominal.nq:
             raise ConfigError(f"residual has nq={residual.nq}, the arm nq={nominal.nq}")
         self.nominal = nominal
         self.residual = residual
+        # beta on H~: tau_res is affine in qdd, so tau_res(q, qd, beta a) = beta H~ a + c~ + g~.
+        self.inertia_scale = float(inertia_scale)
         self.nq = nominal.nq
         self.nx = 2 * self.nq
         self.nu = self.nq
@@ -187,12 +194,15 @@ class ArmODE:
         )
         if self.residual is not None:
             h.update(self.residual.fingerprint().encode())
+            if self.inertia_scale != 1.0:  # keeps the cache key of the paper's form unchanged
+                h.update(f"inertia_scale={self.inertia_scale!r}".encode())
         return h.hexdigest()
 
     def _residual_tau(self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, theta: ca.SX) -> ca.SX:
         assert self.residual is not None
         extra = [theta] if self.n_theta else []
-        return self.residual.tau(q, qd, a, p[self.layout.z], *extra)
+        a_res = a if self.inertia_scale == 1.0 else self.inertia_scale * a
+        return self.residual.tau(q, qd, a_res, p[self.layout.z], *extra)
 
     def _inverse_dynamics_expr(
         self,

@@ -139,6 +139,7 @@ def build_prediction_model(
     residual: ResidualFunctions | None = None,
     payload: Payload = NO_PAYLOAD,
     residual_weights: ResidualWeights = "parameter",
+    residual_inertia_scale: float = 1.0,
 ) -> PredictionModel:
     """The prediction model ``name`` (nominal, ekf, cadelac, oracle) on the unloaded arm.
 
@@ -149,7 +150,7 @@ def build_prediction_model(
         if residual is None:
             raise ConfigError("the 'cadelac' model needs a residual model")
         res = ResidualFunctions.coerce(residual, residual_weights)
-        return ResidualPrediction(ArmODE(nominal, res))
+        return ResidualPrediction(ArmODE(nominal, res, inertia_scale=residual_inertia_scale))
     if residual is not None:
         raise ConfigError(f"the {name!r} model takes no residual")
     ode = ArmODE(nominal)

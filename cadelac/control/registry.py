@@ -92,7 +92,11 @@ def _cadelac(
     if residual is None:
         raise ConfigError("the 'cadelac' controller needs residual=... (the exported DeLaN)")
     model = build_prediction_model(
-        "cadelac", nominal, residual=residual, residual_weights=settings.residual_weights
+        "cadelac",
+        nominal,
+        residual=residual,
+        residual_weights=settings.residual_weights,
+        residual_inertia_scale=settings.residual_inertia_scale,
     )
     return MPCController(model, settings)
 

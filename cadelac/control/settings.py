@@ -57,6 +57,11 @@ class MPCSettings:
             and the RTI fixed point's feasibility, stay exact); 2.4x faster CaDeLaC steps
             and, on a 300-step closed loop, torques within 8e-5 N·m of ``"exact"`` (the
             exact RK4 sensitivities, checked against finite differences in the tests).
+        residual_inertia_scale: factor ``beta`` on the learned inertia inside the MPC's model,
+            ``(H + beta H~) qdd = tau - c - g - c~ - g~`` (1 = the paper). Underestimating an
+            inertia only slows the response; overestimating it by more than the true inertia
+            makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
+            H~ learned from few payloads does for light payloads (measured, issue #5 notes).
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
             the architecture only and a retrained model starts from the cache in about a
@@ -84,6 +89,7 @@ class MPCSettings:
     integrator_steps: int = 1
     residual_sensitivity: ResidualSensitivity = "frozen"
     residual_weights: ResidualWeights = "parameter"
+    residual_inertia_scale: float = 1.0
     first_iterations: int = 3
     qp_mode: str = "speed"
     qp_max_iter: int = 50
@@ -106,6 +112,10 @@ class MPCSettings:
         if self.residual_sensitivity not in ("exact", "frozen"):
             raise ConfigError(
                 f"residual_sensitivity must be exact|frozen: {self.residual_sensitivity}"
+            )
+        if not 0.0 <= float(self.residual_inertia_scale) <= 1.0:
+            raise ConfigError(
+                f"residual_inertia_scale must be in [0, 1], got {self.residual_inertia_scale}"
             )
         if self.residual_weights not in ("parameter", "constant"):
             raise ConfigError(

@@ -88,23 +88,6 @@ class ResidualDeLaN(nn.Module):
         S[torch.arange(self.n_tril), rows * nq + cols] = 1.0
         self.register_buffer("tril_scatter", S, persistent=False)
         self.register_buffer("potential_scale", torch.tensor(float(potential_scale)))
-        self._init_small_inertia()
-
-    def _init_small_inertia(self, diag: float = 1e-2, gain: float = 0.1) -> None:
-        """Start from a near-zero residual inertia: ``softplus(b) = diag`` on L's diagonal
-        and a small last layer.
-
-        A residual model must be able to say "no extra inertia" (a payload on the flange axis
-        adds none to joint 7). With default initialisation ``softplus(0) = 0.69`` gives
-        ``H~ ≈ 0.5 kg·m²`` on every joint — 70x joint 7's own inertia — which data with small
-        accelerations barely corrects and which destabilises a 50 Hz MPC (measured: diverged
-        rollouts with a trained quick-preset model, see the closing note of issue #3).
-        """
-        last = self.inertia_net.linears[-1]
-        with torch.no_grad():
-            last.weight.mul_(gain)
-            last.bias.zero_()
-            last.bias[: self.nq] = float(torch.log(torch.expm1(torch.tensor(diag))))
 
     # --- the Cholesky factor ----------------------------------------------------------------
     def _factor(self, q: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:

@@ -36,7 +36,10 @@ class ModelConfig:
         n_history: history length n_h [samples], the samples before the current step.
         hidden: hidden widths of both DeLaN MLPs.
         activation: MLP activation.
-        eps: Cholesky diagonal offset (diag L >= eps, so H~ is positive definite).
+        eps: Cholesky diagonal offset (diag L >= eps, so H~ is positive definite). 0.01, not
+            the paper's 0.1: with 0.1 the floor H~_ii >= 0.0121 kg·m² alone is 1.7x the
+            Panda's joint-7 inertia, i.e. a residual that can never say "no extra inertia",
+            and the 50 Hz MPC on such models oscillates on joint 7.
         lstm_hidden: units per LSTM layer.
         lstm_layers: stacked LSTM layers.
     """
@@ -46,7 +49,7 @@ class ModelConfig:
     n_history: int = 15
     hidden: tuple[int, ...] = field(default=(30, 20))
     activation: str = "tanh"
-    eps: float = 0.1
+    eps: float = 0.01
     lstm_hidden: int = 10
     lstm_layers: int = 5
 

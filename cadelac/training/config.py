@@ -69,6 +69,11 @@ class TrainConfig:
         threads: CPU threads for torch (intra-op).
         val_batch_size: windows per validation forward pass.
         max_train_windows: use at most this many training windows (0: all), for smoke runs.
+        inertia_penalty: weight λ of the prior "the residual inertia is small" added to the
+            loss, ``λ mean_b sum_i (H~_ii / h_i)²`` with ``h_i`` the nominal inertia diagonal
+            averaged over the training configurations. Without it the data barely constrain
+            H~ where accelerations are small, and the learned H~ on joint 7 came out 3-7x the
+            joint's own inertia on the unloaded arm, which destabilises the 50 Hz MPC.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -81,6 +86,7 @@ class TrainConfig:
     threads: int = 2
     val_batch_size: int = 8192
     max_train_windows: int = 0
+    inertia_penalty: float = 1e-3
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads", "val_batch_size"):
@@ -90,6 +96,8 @@ class TrainConfig:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        if not float(self.inertia_penalty) >= 0.0:
+            raise ConfigError(f"inertia_penalty must be >= 0, got {self.inertia_penalty}")
         if int(self.max_train_windows) < 0:
             raise ConfigError(f"max_train_windows must be >= 0, got {self.max_train_windows}")
         self.noise.check_joints(self.model.nq)

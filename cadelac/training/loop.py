@@ -38,7 +38,7 @@ from torch import Tensor
 from cadelac.dynamics.model import ContextualDeLaN
 from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.errors import CadelacError, ConfigError
-from cadelac.io.dataset import dataset_fingerprint
+from cadelac.io.dataset import dataset_fingerprint, validate_dataset
 from cadelac.io.rundir import RunDir, diff_configs
 from cadelac.training.config import TrainConfig
 from cadelac.training.data import TrainingData, WindowSet, load_training_data
@@ -242,9 +242,13 @@ def train(
         torch.set_num_threads(config.threads)
     mc = config.model
     data: TrainingData = load_training_data(data_path, mc.nq, mc.n_history)
+    data_attrs = validate_dataset(data_path)
     extra = {
         "dataset": str(Path(data_path).resolve()),
         "dataset_fingerprint": dataset_fingerprint(data_path),
+        # Deploy refuses a run trained for another arm; eval refuses the data's seed.
+        "robot": data_attrs.robot,
+        "dataset_seed": data_attrs.seed,
         "train_envs": list(data.train_envs),
         "val_envs": list(data.val_envs),
         "device": str(device),
@@ -253,6 +257,7 @@ def train(
 
     torch.manual_seed(config.seed)
     model = ContextualDeLaN(mc)
+    inertia_scale = _nominal_inertia_scale(data_attrs.robot, data.train, device)
     mean, std = data.train.history_statistics()
     model.fit_normalization(mean, std, data.train.target_rms())
     train_set = (
@@ -292,8 +297,14 @@ def train(
                 noise_gen.manual_seed(stream_seed(config.seed, epoch, b))
                 batch = augment(train_set.batch(rows_all[b * B : (b + 1) * B]), noise_gen)
                 opt.zero_grad(set_to_none=True)
-                pred = model(batch.history, batch.q, batch.qd, batch.qdd)
+                z = model.encode(batch.history)
+                pred = model.delan(batch.q, batch.qd, batch.qdd, z)
                 loss = normalised_loss(pred, batch.tau_res, model.tau_res_scale)
+                if config.inertia_penalty > 0.0:
+                    H_diag = torch.diagonal(model.delan.mass_matrix(batch.q, z), dim1=-2, dim2=-1)
+                    loss = loss + config.inertia_penalty * torch.mean(
+                        torch.sum(torch.square(H_diag / inertia_scale), dim=-1)
+                    )
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     last_path = rd.checkpoint_dir / "last.pt"
@@ -348,6 +359,19 @@ def train(
                     f"interrupted after epoch {epoch + 1}; checkpoint saved, continue with --resume"
                 )
     return _finish(rd, model, data, val_set, config, device, rates)
+
+
+def _nominal_inertia_scale(robot: str, windows: WindowSet, device: torch.device) -> Tensor:
+    """Mean nominal inertia diagonal ``h_i`` [kg·m²] over (up to 256) training configurations."""
+    import numpy as np
+
+    from cadelac.robot import NominalModel, get_robot
+
+    nominal = NominalModel(get_robot(robot))
+    q_all = windows.features[:, : windows.nq].cpu().numpy()
+    idx = np.linspace(0, len(q_all) - 1, min(256, len(q_all))).astype(int)
+    h = np.mean([np.diag(nominal.mass_matrix(q_all[i].astype(float))) for i in idx], axis=0)
+    return torch.as_tensor(h, dtype=torch.float32, device=device)
 
 
 def _metrics_row(s: EpochStats, joints: tuple[str, ...]) -> dict[str, Any]:

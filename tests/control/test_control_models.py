@@ -135,3 +135,27 @@ def test_contexts_are_checked(nominal: NominalModel) -> None:
 def residual_H_only() -> ca.Function:
     q, z = ca.SX.sym("q", 7), ca.SX.sym("z", 10)
     return ca.Function("H_res", [q, z], [ca.SX.zeros(7, 7)])
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+def test_residual_inertia_scale_scales_only_the_learned_inertia(
+    nominal: NominalModel, residual: ResidualFunctions, beta: float
+) -> None:
+    """(H + beta H~) qdd = tau - c - g - c~ - g~; beta = 0 keeps c~ and g~ but drops H~."""
+    ode = ArmODE(nominal, residual, inertia_scale=beta)
+    f = ode.build().ode_jacobian
+    rng = np.random.default_rng(3)
+    z = rng.normal(size=10)
+    q, qd, u = _state(rng)
+    qdd = np.asarray(f(q, qd, u, ode.layout.pack(z=z))[0]).ravel()
+    Ht = np.asarray(residual.H(q, z))
+    rhs = (
+        u
+        - nominal.nonlinear_effects(q, qd)
+        - np.asarray(residual.c(q, qd, z)).ravel()
+        - np.asarray(residual.g(q, z)).ravel()
+    )
+    np.testing.assert_allclose(
+        qdd, np.linalg.solve(nominal.mass_matrix(q) + beta * Ht, rhs), atol=1e-9
+    )
+    assert ode.fingerprint() != ArmODE(nominal, residual).fingerprint()

@@ -23,9 +23,6 @@ def delan() -> ResidualDeLaN:
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.5 * torch.randn(p.shape, generator=g, dtype=p.dtype))
-        # Undo the near-zero inertia initialisation so that L's diagonal is O(1), as in a
-        # trained model with real extra inertia (keeps H~ well conditioned for eigvalsh).
-        model.inertia_net.linears[-1].bias[:NQ] += 4.6
     model.potential_scale.fill_(5.0)
     return model
 
