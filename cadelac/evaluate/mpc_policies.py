@@ -43,10 +43,15 @@ class MPCPolicy:
         if name == "cadelac":
             if context.run_dir is None:
                 raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+            import torch
+
             from cadelac.dynamics.casadi_export import export_residual
             from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
             from cadelac.online.context import ContextEstimator
 
+            # One sequence per step: extra intra-op threads only add wake-up latency (measured
+            # 2.4 ms per encode inside the loop with 2 threads, 0.45 ms with 1).
+            torch.set_num_threads(1)
             model = load_model(Path(context.run_dir))
             runtime = ContextEncoderRuntime(model)
             residual = export_residual(model)
