@@ -151,11 +151,30 @@ class _Worker:
         self._prev: Sample | None = None
 
     def warm_up(self, q0: np.ndarray, horizon: int) -> None:
+        """Act at rest at ``q0`` until every code path of the steady state has run once.
+
+        A learned policy's first steps differ from its steady state: the context encoder
+        runs first when the history holds a residual (torch initialises its kernels then:
+        ~0.3 s), and CaDeLaC solves with its residual MPC only once the history is full
+        (:class:`~cadelac.evaluate.mpc_policies.MPCPolicy`). Warming up with one step left
+        both for the first real samples (0.3 s for the first, measured), which the loop's
+        watchdog then stopped. So a policy with a context history is stepped
+        ``n_history + 2`` times, fed back its own torque; any other once (as before). Then
+        it is reset.
+        """
         z = np.zeros((horizon + 1, self.nq))
         qr = np.tile(q0, (horizon + 1, 1))
-        self.policy.reset(q0, np.zeros(self.nq))
-        self.policy.act(q0, np.zeros(self.nq), qr, z, z, None)
-        self.policy.reset(q0, np.zeros(self.nq))
+        rest = np.zeros(self.nq)
+        history = getattr(getattr(self.policy, "context", None), "history", None)
+        steps = int(getattr(history, "n", 0)) + 2 if history is not None else 1
+        self.policy.reset(q0, rest)
+        tau: np.ndarray | None = None
+        for _ in range(steps):
+            step = self.policy.act(q0, rest, qr, z, z, tau)
+            tau = np.asarray(step.tau, dtype=float)
+            if history is not None:
+                self.policy.predicted_residual(q0, rest, rest)
+        self.policy.reset(q0, rest)
         self._prev = None
 
     def __call__(self, s: Sample) -> FFResult:
@@ -295,12 +314,19 @@ def _serve(
     stop: Any,
     status_q: Any,
     parent_pid: int | None,
+    configure: Any = None,
 ) -> None:
-    """Worker main loop (thread or process): build, warm up, then answer samples."""
+    """Worker main loop (thread or process): build, warm up, then answer samples.
+
+    ``configure()`` runs after the policy is built, before the warm-up (the process
+    transport sets torch's threads there).
+    """
     try:
         if policy is None:
             assert spec is not None
             policy = build_policy(spec)
+        if configure is not None:
+            configure()
         horizon = spec.horizon if spec is not None else _horizon_of(inbox, nq)
         worker = _Worker(policy, nq)
         worker.warm_up(np.asarray(q0, dtype=float), horizon)
@@ -446,6 +472,28 @@ class ProcessFeedForward(_SharedFeedForward):
         self._proc = None
 
 
+def _single_threaded_torch() -> None:
+    """One intra-op thread for torch in the MPC process.
+
+    A context encoder evaluates one window (batch 1): one thread takes ~0.4 ms, while
+    torch's default OpenMP pool (one thread per core) spin-waits against the 1 kHz loop
+    and the robot's own processes. Measured on 2 cores beside franky-sim, CaDeLaC on the
+    FR3: the encoder alone 1-90 ms per call, the whole step 22 ms median and up to 0.3-0.6 s
+    (the watchdog stopped the arm); with one thread 9 ms median, 20-30 ms p99. Set
+    ``CADELAC_MPC_TORCH_THREADS`` to change it.
+    """
+    try:
+        n = max(1, int(os.environ.get("CADELAC_MPC_TORCH_THREADS", "1")))
+    except ValueError:
+        n = 1
+    # Called once the policy is built: OMP_NUM_THREADS would not do, libgomp (loaded by
+    # scipy before torch) has read the environment already. A policy without torch never
+    # pays for importing it here.
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+
+
 def _process_main(
     spec: PolicySpec,
     nq: int,
@@ -459,7 +507,9 @@ def _process_main(
 ) -> None:
     inbox = np.frombuffer(raw_in, dtype=np.float64)
     outbox = np.frombuffer(raw_out, dtype=np.float64)
-    _serve(spec, None, nq, q0, inbox, outbox, wake, stop, status_q, parent_pid)
+    _serve(
+        spec, None, nq, q0, inbox, outbox, wake, stop, status_q, parent_pid, _single_threaded_torch
+    )
 
 
 class ThreadFeedForward(_SharedFeedForward):

@@ -21,6 +21,10 @@ from cadelac.trajectories.sampled import SplineReference
 
 FAKE = "cadelac.deploy.fakes:fake"
 LOOP = LoopConfig(approach_min_time=1.0, settle_time=0.3)
+# A trained CaDeLaC: settle long enough (25 MPC samples) for its context history (15) to
+# fill before tracking starts, so the whole reference runs with the learned model (the
+# nominal MPC drives the warm-up). The safety settings are the defaults, watchdog included.
+TRAINED_LOOP = LoopConfig(approach_min_time=1.0, settle_time=0.5)
 
 
 def _deploy(backend: str, host: str, out: Path, **kw: object) -> dict:
@@ -44,6 +48,8 @@ def _deploy(backend: str, host: str, out: Path, **kw: object) -> dict:
         "position_rmse": s["episodes"][0]["position_rmse"] if s["episodes"] else None,
         "ee_rmse": s["episodes"][0]["ee_rmse"] if s["episodes"] else None,
         "timing": s["deploy"]["timing"],
+        "trained_on": s["deploy"]["trained_on"],
+        "solver_status": s["solver_status"],
         "files": sorted(p.name for p in out.iterdir()),
     }
 
@@ -84,7 +90,13 @@ def main() -> None:
         r = _deploy(backend, host, Path(out))
     elif case == "trained":
         r = _deploy(
-            backend, host, Path(out), controller="cadelac", factory=None, run_dir=sys.argv[5]
+            backend,
+            host,
+            Path(out),
+            controller="cadelac",
+            factory=None,
+            run_dir=sys.argv[5],
+            loop=TRAINED_LOOP,
         )
     elif case == "stale":
         r = _deploy(backend, host, Path(out), feedforward="thread", options={"hang_after": 40})

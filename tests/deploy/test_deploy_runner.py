@@ -94,6 +94,39 @@ def test_run_trained_for_another_arm_is_refused(tmp_path: Path) -> None:
         deploy(_cfg(run_dir=str(unrecorded), trained_on="fr3", arm="panda"), tmp_path / "o")
 
 
+def test_panda_trained_run_is_refused_on_the_fr3(tmp_path: Path) -> None:
+    """A run as ``cadelac train`` writes it (the arm only in ``meta.json``'s
+    ``extra.robot``, from the dataset) is refused on the FR3 before anything connects:
+    by ``--arm fr3`` on the sim, and by the arm a pylibfranka/franky URL implies."""
+    pytest.importorskip("franky_sim", reason="the FR3 URDF ships with franky-sim")
+    run = tmp_path / "panda_run"
+    RunDir.create(run, {"epochs": 1}, seed=0, extra={"robot": "panda", "dataset": "x.h5"})
+    with pytest.raises(RunDirError, match=r"trained for the 'panda' arm; refusing .* 'fr3'"):
+        deploy(_cfg(run_dir=str(run), arm="fr3"), tmp_path / "o")
+    for url in ("pylibfranka://127.0.0.1", "franky://127.0.0.1"):
+        with pytest.raises(RunDirError, match="trained for the 'panda' arm"):
+            deploy(_cfg(robot=url, feedforward=None, run_dir=str(run)), tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+    # The same run on the arm it was trained for passes the check.
+    from cadelac.deploy.runner import check_run_robot
+
+    assert check_run_robot(_cfg(run_dir=str(run)), "panda") == "panda"
+
+
+def test_cli_refuses_a_panda_run_on_the_fr3(tmp_path: Path) -> None:
+    pytest.importorskip("franky_sim", reason="the FR3 URDF ships with franky-sim")
+    from typer.testing import CliRunner
+
+    from cadelac_cli.main import app
+
+    run = tmp_path / "panda_run"
+    RunDir.create(run, {"epochs": 1}, seed=0, extra={"robot": "panda"})
+    args = ["deploy", "--robot", "sim", "--arm", "fr3", "--controller", "cadelac"]
+    r = CliRunner().invoke(app, [*args, "--run", str(run), "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and "refusing to deploy it on 'fr3'" in r.output, r.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_non_loopback_robot_needs_confirmation(tmp_path: Path) -> None:
     asked: list[str] = []
 
