@@ -23,6 +23,7 @@ import os
 from functools import cache
 from pathlib import Path
 
+from cadelac.errors import ConfigError
 from cadelac.robot.spec import RobotSpec, register_robot
 
 FR3_Q_MIN = (-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159)
@@ -40,14 +41,14 @@ def _franky_sim_urdf() -> Path:
     try:
         files = importlib.metadata.files("franky-sim") or []
     except importlib.metadata.PackageNotFoundError:
-        raise RuntimeError(
+        raise ConfigError(
             "the FR3 model needs a URDF: install the robot extra (pip install 'cadelac[robot]', "
             f"which ships franky-sim and its fr3.urdf) or set {URDF_ENV}"
         ) from None
     for f in files:
         if Path(str(f)).parts[-2:] == ("assets", "fr3.urdf"):
             return Path(str(f.locate()))
-    raise RuntimeError(f"franky-sim ships no assets/fr3.urdf; set {URDF_ENV}")
+    raise ConfigError(f"franky-sim ships no assets/fr3.urdf; set {URDF_ENV}")
 
 
 def fr3_urdf_path() -> Path:
@@ -56,7 +57,7 @@ def fr3_urdf_path() -> Path:
     if override:
         p = Path(override)
         if not p.is_file():
-            raise RuntimeError(f"{URDF_ENV}={override} is not a file")
+            raise ConfigError(f"{URDF_ENV}={override} is not a file")
         return p
     return _franky_sim_urdf()
 

@@ -83,6 +83,7 @@ def _run_dir(tmp_path: Path, config: dict) -> Path:
 
 
 def test_run_trained_for_another_arm_is_refused(tmp_path: Path) -> None:
+    pytest.importorskip("franky_sim", reason="the FR3 URDF ships with franky-sim")
     run = _run_dir(tmp_path, {"robot": "panda", "epochs": 1})
     with pytest.raises(RunDirError, match="trained for the 'panda' arm"):
         deploy(_cfg(run_dir=str(run), arm="fr3"), tmp_path / "o")
