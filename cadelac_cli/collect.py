@@ -37,6 +37,8 @@ def render_summary(summary: CollectSummary) -> Table:
     table.add_row("episodes", str(summary.episodes))
     table.add_row("samples (this run)", f"{summary.samples:,}")
     table.add_row("diverged episodes (dropped)", str(summary.diverged))
+    if summary.empty_envs:
+        table.add_row("environments with no episode left (dropped)", str(summary.empty_envs))
     table.add_row("samples with a clamped torque", f"{100 * summary.saturated_fraction:.1f} %")
     table.add_row(
         "train / val environments", f"{len(summary.train_envs)} / {len(summary.val_envs)}"

@@ -21,7 +21,8 @@ position pole sits at 1 rad/s and a payload drifts the wrist by 1–3 rad; in to
 wrist gains come out below 3 N·m/rad and joint 7 spins freely under an offset payload. We
 keep ``100`` on the velocity error and weight the position error by ``100 / (0.1 s)² = 1e4``
 (the same weight on ``e_q / 0.1 s``), which puts the position pole near 10 rad/s. ``H_d``
-is the nominal inertia with its diagonal floored at ``inertia_floor`` [kg·m²]: the bare
+is the nominal inertia with its diagonal floored at ``inertia_floor`` [kg·m²] (default 1.5x the
+smallest diagonal entry at the home pose, 0.01 kg·m² on the Panda): the bare
 joint-7 inertia (≈0.007 kg·m²) turns payload torques of several N·m into large accelerations
 that a 50 Hz loop cannot reject; the floor raises its torque stiffness while keeping the
 zero-order-hold loop of the unloaded arm stable.
@@ -46,12 +47,14 @@ class LQRConfig:
     velocity_weight: float = 100.0  # on e_qd [(rad/s)^-2]
     position_weight: float = 1.0e4  # on e_q [rad^-2]
     r_weight: float = 0.05  # on the virtual acceleration [(rad/s²)^-2]
-    inertia_floor: float = 0.01  # [kg·m²]
+    # [kg·m²]; None: 1.5x the smallest inertia diagonal at the home pose (Panda: 0.01, joint
+    # 7's 0.0067; FR3: 0.003, joint 7's 0.002). Above ~3x the unloaded loop goes unstable.
+    inertia_floor: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.velocity_weight > 0 and self.position_weight > 0 and self.r_weight > 0):
             raise ConfigError("LQR weights must be > 0")
-        if self.inertia_floor < 0:
+        if self.inertia_floor is not None and self.inertia_floor < 0:
             raise ConfigError("LQR inertia_floor must be >= 0 kg·m²")
 
 
@@ -76,6 +79,10 @@ class ComputedTorqueLQR:
         self.tau_limit = nominal.spec.tau_limit.copy()
         self._neg_limit = -self.tau_limit
         self._model, self._data = nominal.model, nominal.data
+        floor = self.config.inertia_floor
+        if floor is None:
+            floor = 1.5 * float(np.diag(nominal.mass_matrix(nominal.spec.q_home)).min())
+        self.floor = floor  # [kg·m²]
 
     def __call__(
         self,
@@ -89,10 +96,10 @@ class ComputedTorqueLQR:
         v = qdd_ref - self.K @ x
         # RNEA with qdd = v gives H v + C qd + g in one pass; the floor adds its share on top.
         tau = pin.rnea(self._model, self._data, q, qd, v)
-        if self.config.inertia_floor > 0:
+        if self.floor > 0:
             # Only the diagonal of H is needed, and CRBA fills it; symmetrising the whole
             # matrix (NominalModel.mass_matrix) cost ~10x the CRBA itself per control step.
             H_diag = np.diag(pin.crba(self._model, self._data, q))
-            tau += np.maximum(self.config.inertia_floor - H_diag, 0.0) * v
+            tau += np.maximum(self.floor - H_diag, 0.0) * v
         # minimum/maximum == clip for these arrays, without np.clip's dispatch overhead.
         return np.minimum(np.maximum(tau, self._neg_limit), self.tau_limit)

@@ -22,7 +22,7 @@ import numpy as np
 from cadelac.collect.config import CollectConfig
 from cadelac.collect.episode import run_episode
 from cadelac.collect.lqr import ComputedTorqueLQR
-from cadelac.errors import ConfigError
+from cadelac.errors import ConfigError, DatasetError
 from cadelac.io.dataset import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.robot.payload import NO_PAYLOAD
@@ -45,6 +45,7 @@ class CollectSummary:
     path: Path
     envs: int = 0
     skipped_envs: int = 0  # already done in an interrupted run (resume)
+    empty_envs: int = 0  # every episode diverged: not in the file
     episodes: int = 0
     samples: int = 0
     diverged: int = 0
@@ -172,7 +173,12 @@ def collect(
 
     def finish(result: EnvResult) -> None:
         nonlocal sat_sum
-        builder.write_env(result.env_id, result.episodes)
+        # An environment whose every episode diverged has nothing to store; it is counted
+        # (diverged, empty_envs) and left out of the file and its split.
+        if result.episodes:
+            builder.write_env(result.env_id, result.episodes)
+        else:
+            summary.empty_envs += 1
         summary.envs += 1
         summary.episodes += len(result.episodes)
         summary.samples += sum(ep.num_samples for ep in result.episodes)
@@ -201,7 +207,13 @@ def collect(
     summary.seconds = time.perf_counter() - start
     summary.saturated_fraction = sat_sum / max(summary.envs, 1)
 
-    train, val = split_envs(config.env_ids, config.val_fraction, config.seed)
+    written = sorted(builder.completed_envs())
+    if not written:
+        raise DatasetError(
+            f"every episode diverged; nothing to write to {out} (check the payload ranges "
+            "and the LQR settings for this robot)"
+        )
+    train, val = split_envs(written, config.val_fraction, config.seed)
     summary.train_envs, summary.val_envs = [int(e) for e in train], [int(e) for e in val]
     builder.finalize(train, val)
     return summary
