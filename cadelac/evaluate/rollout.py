@@ -28,6 +28,7 @@ import numpy as np
 
 from cadelac.evaluate.policy import Policy
 from cadelac.evaluate.scenarios import EpisodeSpec
+from cadelac.hardware_law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.io.dataset import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.residual import residual_samples
@@ -35,8 +36,6 @@ from cadelac.sim.pendulum import rigid_equivalent
 from cadelac.sim.world import ArmSim
 
 Mode = Literal["direct", "robot"]
-PAPER_KP = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)  # [N·m/rad]
-PAPER_KD = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)  # [N·m·s/rad]
 DIVERGED_SPEED = 20.0  # [rad/s]
 DIVERGED_LIMIT_EXCESS = 0.5  # [rad]
 
@@ -146,7 +145,8 @@ def rollout(
             applied = np.zeros(nq)
             for i in range(substeps):
                 q_i, qd_i = sim.data.qpos[:nq], sim.data.qvel[:nq]
-                cmd = u + kp * (qr[i] - q_i) + kd * (qdr[i] - qd_i)
+                # The simulator has no internal gravity compensation: g_nom=None.
+                cmd = hardware_torque(u, q_i, qd_i, qr[i], qdr[i], kp, kd, g_nom=None)
                 cmd = np.clip(cmd, -tau_max, tau_max)
                 acc = sim.step(cmd, substeps=1)
                 if i == 0:
