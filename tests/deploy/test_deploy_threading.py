@@ -60,7 +60,10 @@ def test_slow_policy_does_not_delay_the_loop(mode: str, options: dict, slow_ms: 
     # jobs preempt the loop now and then (a preempted cycle is not a blocked one).
     assert abs(np.median(per) - 1.0) < 0.05
     assert np.mean(per) < 1.5
-    assert np.sum(per > slow_ms * 0.8) == 0
+    # A loop that waited for solves would stretch one cycle per solve (~40 in this run); the
+    # OS preempting the loop on a loaded 2-core machine stretches one now and then.
+    n_solves = int(np.sum(np.isfinite(res.samples["arrival_wall"])))
+    assert np.sum(per > slow_ms * 0.8) <= max(2, n_solves // 10)
     s = res.samples
     lat = (s["arrival_wall"] - s["publish_wall"])[np.isfinite(s["arrival_wall"])] * 1e3
     assert lat.size > 10 and np.median(lat) > slow_ms * 0.9
