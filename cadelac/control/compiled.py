@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -167,6 +168,98 @@ def load_or_build(
     return out, BuildInfo(cached, key, lib, build_s, compile_s, time.perf_counter() - t2, wait_s)
 
 
+_FUNC_RE = re.compile(
+    r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
+    r"casadi_int\* iw, casadi_real\* w, int mem\) \{$",
+    re.MULTILINE,
+)
+_GLOBAL_DEF_RE = re.compile(
+    r"^((?:void|int|casadi_real|casadi_int|const char\*|const casadi_int\*) casadi_\w+\()",
+    re.MULTILINE,
+)
+_HIDDEN = '__attribute__((visibility("hidden"))) int '
+_SIGNATURE = "(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)"
+
+
+def split_largest_function(text: str, min_share: float = 0.3) -> list[str] | None:
+    """Split generated C into two translation units that gcc can compile in parallel.
+
+    gcc spends the time of a CasADi library in its largest function (the residual DeLaN's
+    Jacobian: ~2/3 of the file), and one file is one core. The largest ``casadi_fN`` moves to
+    a file of its own (the shared preamble — macros, sparsity patterns, helpers — copied in,
+    the function made hidden-global), the other file keeps a prototype. Same code, same
+    flags; ``None`` when no function is large enough to be worth it.
+    """
+    matches = list(_FUNC_RE.finditer(text))
+    if not matches:
+        return None
+    spans = [(m, text.index("\n}\n", m.end()) + 3) for m in matches]
+    m, end = max(spans, key=lambda s: s[1] - s[0].start())
+    if (end - m.start()) < min_share * len(text):
+        return None
+    # The preamble's global helpers (casadi_project, casadi_version, ...) stay defined in
+    # the second unit; the first gets private copies.
+    preamble = _GLOBAL_DEF_RE.sub(r"static \1", text[: matches[0].start()]).replace(
+        "CASADI_SYMBOL_EXPORT ", "static "
+    )
+    func = text[m.start() : end].replace("static int ", _HIDDEN, 1)
+    closing = '\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n'
+    rest = text[: m.start()] + _HIDDEN + m.group(1) + _SIGNATURE + ";\n" + text[end:]
+    return [preamble + func + closing, rest]
+
+
+def _compile(source: Path, lib: Path, options: BuildOptions) -> None:
+    """Compile generated C ``source`` into the shared library ``lib`` (2 units in parallel
+    when :func:`split_largest_function` finds a dominant function)."""
+    omp = ["-fopenmp"] if options.threads > 1 else []
+    parts = split_largest_function(source.read_text())
+    if parts is None:
+        cmds = [
+            [
+                options.compiler,
+                "-shared",
+                "-fPIC",
+                *options.flags,
+                *omp,
+                "-o",
+                str(lib),
+                str(source),
+                "-lm",
+            ]
+        ]
+    else:
+        cmds = []
+        for i, text in enumerate(parts):
+            unit = source.with_name(f"{source.stem}_part{i}.c")
+            unit.write_text(text)
+            cmds.append(
+                [
+                    options.compiler,
+                    "-c",
+                    "-fPIC",
+                    *options.flags,
+                    *omp,
+                    "-o",
+                    str(unit.with_suffix(".o")),
+                    str(unit),
+                ]
+            )
+    procs = [
+        (cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        for cmd in cmds
+    ]
+    for cmd, proc in procs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            raise CompilationError(f"compiling failed ({' '.join(cmd)}):\n{err[-4000:]}")
+    if parts is not None:
+        objs = [c[c.index("-o") + 1] for c in cmds]
+        link = [options.compiler, "-shared", *omp, "-o", str(lib), *objs, "-lm"]
+        proc2 = subprocess.run(link, capture_output=True, text=True, check=False)
+        if proc2.returncode != 0:
+            raise CompilationError(f"linking failed ({' '.join(link)}):\n{proc2.stderr[-4000:]}")
+
+
 def _generate_and_compile(
     prefix: str,
     key: str,
@@ -188,22 +281,7 @@ def _generate_and_compile(
         build_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         tmp_lib = Path(tmp) / "lib.so"
-        cmd = [
-            options.compiler,
-            "-shared",
-            "-fPIC",
-            *options.flags,
-            *(["-fopenmp"] if options.threads > 1 else []),
-            "-o",
-            str(tmp_lib),
-            str(Path(tmp) / cname),
-            "-lm",
-        ]
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if proc.returncode != 0:
-            raise CompilationError(
-                f"compiling {cname} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
-            )
+        _compile(Path(tmp) / cname, tmp_lib, options)
         compile_s = time.perf_counter() - t1
         staged = directory / f".{lib.name}.{os.getpid()}.tmp"
         shutil.copyfile(tmp_lib, staged)
