@@ -18,6 +18,7 @@ from cadelac.collect.lqr import ComputedTorqueLQR
 from cadelac.io.dataset import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
+from cadelac.robot.residual import residual_samples
 from cadelac.sim.world import ArmSim
 from cadelac.trajectories.excitation import FourierTrajectory
 
@@ -75,9 +76,8 @@ def run_episode(
             tau[k + 1 :], qdd_true[k + 1 :] = 0.0, 0.0
             break
 
-    qdd = np.diff(qd, axis=0) / dt
+    res = residual_samples(nominal, q, qd, tau, dt)
     qs, qds = q[:-1], qd[:-1]
-    tau_nom = nominal.rnea_batch(qs, qds, qdd)
     record = EpisodeRecord(
         env_id=env_id,
         traj_id=traj_id,
@@ -88,11 +88,11 @@ def run_episode(
         t=t[:-1],
         q=qs,
         qd=qds,
-        qdd=qdd,
+        qdd=res.qdd,
         qdd_true=qdd_true,
         tau=tau,
-        tau_nom=tau_nom,
-        tau_res=tau - tau_nom,
+        tau_nom=res.tau_nom,
+        tau_res=res.tau_res,
         q_ref=q_ref[:-1],
         qd_ref=qd_ref[:-1],
         qdd_ref=qdd_ref[:-1],
