@@ -121,11 +121,11 @@ def evaluate(
     spec = get_robot(config.robot)
     n = len(make_episodes(config.scenario, spec, config.scenario_config))
     out_dir.mkdir(parents=True, exist_ok=True)
-    chunks = [list(range(i, n, workers)) for i in range(min(workers, n))]
+    n_procs = min(workers, n)
     start = time.perf_counter()
     results: list[RolloutResult] = []
-    if len(chunks) == 1:
-        for i in chunks[0]:
+    if n_procs <= 1:
+        for i in range(n):
             results.extend(_run_chunk(config, [i]))
             if on_progress:
                 on_progress(len(results), n)
@@ -133,7 +133,7 @@ def evaluate(
         # Smaller chunks give progress; each worker keeps its compiled controller per chunk.
         small = [list(range(i, min(i + 2, n))) for i in range(0, n, 2)]
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=len(chunks), mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=n_procs, mp_context=ctx) as pool:
             for part in pool.map(_run_chunk, [config] * len(small), small):
                 results.extend(part)
                 if on_progress:
