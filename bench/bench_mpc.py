@@ -17,7 +17,7 @@ one. The loops run ``--repeat`` times, alternating the controllers (the statisti
 rounds), so a noisy machine biases none of them.
 
     .venv/bin/python bench/bench_mpc.py [--steps 300] [--repeat 3] [--threads 1]
-        [--flags "-O2 -march=native"] [--sensitivity frozen|exact]
+        [--flags "-O2 -march=native"] [--sensitivity frozen|exact] [--stride S]
         [--weights parameter,constant] [--cache-dir DIR]
 
 Not a test: numbers depend on the machine and its load.
@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--flags", default="-O2 -march=native")
     ap.add_argument("--sensitivity", choices=("exact", "frozen"), default="frozen")
+    ap.add_argument("--stride", type=int, default=None, help="default: once per step")
     ap.add_argument("--weights", default="parameter,constant", help="CaDeLaC weight forms")
     ap.add_argument("--cache-dir", type=Path, default=None, help="default: a fresh temp dir")
     args = ap.parse_args(argv)
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             settings = MPCSettings(
                 build=build,
                 residual_sensitivity=args.sensitivity,
+                residual_jacobian_stride=args.stride,
                 residual_weights=extra.get("weights", "parameter"),
             )
             kw = {"residual": residual} if name == "cadelac" else {}
@@ -143,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
                 rows[label].append(_loop(ctrl, nominal, args.steps, z))
     print(
         f"MPC iteration time, N=12, dt=20 ms, RK4, HPIPM; flags {args.flags!r}, "
-        f"threads {args.threads}, residual sensitivity {args.sensitivity}, residual {origin}; "
+        f"threads {args.threads}, residual sensitivity {args.sensitivity} "
+        f"(stride {args.stride}), residual {origin}; "
         f"{args.steps} steps x {args.repeat} rounds"
     )
     hdr = (

@@ -29,6 +29,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from cadelac.control.delan_kernel import DeLaNKernels
 from cadelac.control.residual import ResidualFunctions
 from cadelac.control.symbolic_rnea import rnea_expression
 from cadelac.errors import ConfigError
@@ -130,6 +131,11 @@ def cholesky_solve_sx(L: ca.SX, B: ca.SX) -> ca.SX:
     return X
 
 
+#: Row chunks of the residual Jacobian, each its own generated function (see
+#: :meth:`ArmODE._residual_jacobian_function`).
+RESIDUAL_JACOBIAN_CHUNKS = 3
+
+
 class ODEFunctions(NamedTuple):
     """CasADi functions of the model (inputs by name in brackets; all take one more input
     ``theta`` last when the residual is parametric).
@@ -227,8 +233,134 @@ class ArmODE:
             tau = tau + self._residual_tau(q, qd, a, p, theta)
         return tau
 
-    def build(self) -> ODEFunctions:
-        """Build the SX functions (not compiled; see :mod:`cadelac.control.compiled`)."""
+    def _residual_jacobian_function(
+        self,
+        q: ca.SX,
+        qd: ca.SX,
+        u: ca.SX,
+        a: ca.SX,
+        p: ca.SX,
+        theta: ca.SX,
+        qdd: ca.SX,
+        th: list[ca.SX],
+        th_name: list[str],
+    ) -> ca.Function:
+        """``(q, qd, u, p[, theta]) -> J~ = ∂tau~/∂(q, qd)`` at ``a = qdd(q, qd, u)``.
+
+        Built from :data:`RESIDUAL_JACOBIAN_CHUNKS` functions of a few rows each, one
+        reverse sweep per row (a ~15 % smaller graph than ``jacobian``'s forward sweeps over
+        the 2 nq inputs), and one for ``qdd``. Why chunks: gcc's time on one straight-line
+        function grows faster than its length (register allocation and PRE: 66 s at -O2 for
+        the whole 115k-instruction Jacobian, 25 s for a 3-row chunk of 58k), and separate
+        functions compile in parallel (:func:`cadelac.control.compiled.split_functions`).
+        Each chunk repeats the forward pass (~15k instructions), which costs little where
+        the Jacobian is evaluated once per MPC step (the default stride).
+        """
+        nq = self.nq
+        tau_r = self._residual_tau(q, qd, a, p, theta)
+        fd = ca.Function("forward_dynamics", [q, qd, u, p, *th], [ca.cse(qdd)])
+        chunks = np.array_split(np.arange(nq), min(RESIDUAL_JACOBIAN_CHUNKS, nq))
+        rows = []
+        for i, idx in enumerate(chunks):
+            seed = ca.SX.eye(nq)[:, [int(j) for j in idx]]
+            J_rows = ca.jtimes(tau_r, ca.vertcat(q, qd), seed, True).T
+            rows.append(
+                ca.Function(f"residual_jacobian_rows{i}", [q, qd, a, p, *th], [ca.cse(J_rows)])
+            )
+        mq, mqd, mu = (ca.MX.sym(n, nq) for n in ("q", "qd", "u"))
+        mp = ca.MX.sym("p", p.numel())
+        mth = [ca.MX.sym("theta", theta.numel())] if th else []
+        ma = fd(mq, mqd, mu, mp, *mth)
+        J = ca.vertcat(*(f(mq, mqd, ma, mp, *mth) for f in rows))
+        return ca.Function(
+            "residual_jacobian",
+            [mq, mqd, mu, mp, *mth],
+            [J],
+            ["q", "qd", "u", "p", *th_name],
+            ["J_res"],
+        )
+
+    @property
+    def has_kernel_residual(self) -> bool:
+        """Whether the residual is a DeLaN the C kernel can evaluate
+        (:mod:`cadelac.control.delan_kernel`)."""
+        return self.residual is not None and self.residual.architecture is not None
+
+    def _kernel_functions(
+        self, kernels: DeLaNKernels
+    ) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """``(inverse_dynamics, residual_jacobian, ode_frozen)`` of a DeLaN residual with its
+        terms and Jacobian from the C kernels (:mod:`cadelac.control.delan_kernel`).
+
+        The nominal part stays SX (straight-line code of ~13k instructions) in
+        ``ode_frozen_core``, which takes ``H~``, ``n~`` and ``J~`` as inputs; the MX
+        functions around it call the kernels.
+        """
+        assert self.residual is not None and self.residual.delan_weights is not None
+        nq, lay, beta = self.nq, self.layout, self.inertia_scale
+        q, qd, u, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "u", "a"))
+        p = ca.SX.sym("p", lay.size)
+        Ht, nt = ca.SX.sym("H_res", nq, nq), ca.SX.sym("n_res", nq)
+        J_in = ca.SX.sym("J_res", nq, 2 * nq)
+        tau_n = self._inverse_dynamics_expr(q, qd, a, p, ca.SX(0, 1), with_residual=False)
+        Jn = ca.jacobian(tau_n, ca.vertcat(q, qd, a))
+        L = cholesky_sx(Jn[:, 2 * nq :] + beta * Ht)
+        bias = ca.substitute(tau_n, a, ca.SX.zeros(nq)) + nt
+        qdd = cholesky_solve_sx(L, u + p[lay.tau_ext] - bias)
+        dID_n = ca.substitute(Jn[:, : 2 * nq], a, qdd)
+        sol = cholesky_solve_sx(L, ca.horzcat(-(dID_n + J_in), ca.SX.eye(nq)))
+        core = ca.Function(
+            "ode_frozen_core",
+            [q, qd, u, p, Ht, nt, J_in],
+            ca.cse([qdd, sol[:, nq : 2 * nq], sol[:, :nq], sol[:, 2 * nq :]]),
+        )
+        rnea = ca.Function("rnea_payload", [q, qd, a, p], [ca.cse(tau_n)])
+
+        mq, mqd, mu, ma = (ca.MX.sym(n, nq) for n in ("q", "qd", "u", "qdd"))
+        mp = ca.MX.sym("p", lay.size)
+        mJ = ca.MX.sym("J_res", nq, 2 * nq)
+        if self.n_theta:
+            mth = [ca.MX.sym("theta", self.n_theta)]
+            theta: ca.MX | ca.DM = mth[0]
+        else:  # constant form: the weights are numbers in the generated code
+            mth, theta = [], ca.DM(self.residual.delan_weights)
+        th_name = ["theta"] if mth else []
+        mz = mp[lay.z]
+        H_k, n_k = kernels.terms(mq, mqd, mz, theta)
+        ode_frozen = ca.Function(
+            "ode_frozen",
+            [mq, mqd, mu, mp, mJ, *mth],
+            list(core(mq, mqd, mu, mp, H_k, n_k, mJ)),
+            ["q", "qd", "u", "p", "J_res", *th_name],
+            ["qdd", "dqdd_dqd", "dqdd_dq", "Minv"],
+        )
+        inv = ca.Function(
+            "inverse_dynamics",
+            [mq, mqd, ma, mp, *mth],
+            [rnea(mq, mqd, ma, mp) + beta * ca.mtimes(H_k, ma) + n_k],
+            ["q", "qd", "qdd", "p", *th_name],
+            ["tau"],
+        )
+        # J~ = ∂tau~(q, qd, beta a)/∂(q, qd) at a = qdd(q, qd, u) (qdd does not depend on
+        # ode_frozen's J~ input).
+        a_at = ode_frozen(mq, mqd, mu, mp, ca.MX.zeros(nq, 2 * nq), *mth)[0]
+        res_jac = ca.Function(
+            "residual_jacobian",
+            [mq, mqd, mu, mp, *mth],
+            [kernels.jacobian(mq, mqd, beta * a_at, mz, theta)],
+            ["q", "qd", "u", "p", *th_name],
+            ["J_res"],
+        )
+        return inv, res_jac, ode_frozen
+
+    def build(self, kernel: DeLaNKernels | None = None) -> ODEFunctions:
+        """Build the SX functions (not compiled; see :mod:`cadelac.control.compiled`).
+
+        Args:
+            kernel: the compiled DeLaN kernels (:func:`cadelac.control.delan_kernel.load_kernel`)
+                for a residual with :attr:`has_kernel_residual`: the frozen-sensitivity
+                functions and the inverse dynamics then call them (MX functions).
+        """
         nq, lay = self.nq, self.layout
         q, qd, u, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "u", "a"))
         p = ca.SX.sym("p", lay.size)
@@ -263,20 +395,14 @@ class ArmODE:
         )
         if self.residual is None:
             return ODEFunctions(ode, inv)
+        if kernel is not None:
+            if not self.has_kernel_residual:
+                raise ConfigError("the DeLaN kernel needs a residual exported from a DeLaN")
+            inv_k, res_jac_k, ode_frozen_k = self._kernel_functions(kernel)
+            return ODEFunctions(ode, inv_k, res_jac_k, ode_frozen_k)
         # Frozen-residual-Jacobian variant: the residual's value (hence M, qdd) stays exact
         # at every RK4 point; only its Jacobian (~85 % of the residual's cost) is supplied.
-        tau_r = self._residual_tau(q, qd, a, p, theta)
-        # Reverse mode (nq adjoint sweeps) gives a ~15 % smaller graph than ``jacobian``'s
-        # forward sweeps over the 2 nq inputs: less code to compile, fewer operations.
-        J_r = ca.jtimes(tau_r, ca.vertcat(q, qd), ca.SX.eye(nq), True).T
-        J_r = ca.substitute(J_r, a, qdd)
-        res_jac = ca.Function(
-            "residual_jacobian",
-            [q, qd, u, p, *th],
-            [ca.cse(J_r)],
-            ["q", "qd", "u", "p", *th_name],
-            ["J_res"],
-        )
+        res_jac = self._residual_jacobian_function(q, qd, u, a, p, theta, qdd, th, th_name)
         J_in = ca.SX.sym("J_res", nq, 2 * nq)
         tau_n = self._inverse_dynamics_expr(q, qd, a, p, theta, with_residual=False)
         dID_n = ca.substitute(ca.jacobian(tau_n, ca.vertcat(q, qd)), a, qdd)

@@ -131,6 +131,7 @@ def load_or_build(
     names: Sequence[str],
     build: Callable[[], Sequence[ca.Function]],
     options: BuildOptions,
+    extra_sources: Sequence[str] = (),
 ) -> tuple[dict[str, ca.Function], BuildInfo]:
     """The functions ``names`` from the cache, or built, compiled and cached.
 
@@ -140,11 +141,16 @@ def load_or_build(
         names: the function names, in the order ``build`` returns them.
         build: creates the CasADi functions (only called on a cache miss).
         options: compilation options.
+        extra_sources: C sources compiled and linked into the library (hand-written
+            kernels the generated code calls, e.g. :mod:`cadelac.control.delan_kernel`);
+            their text is part of the cache key.
 
     Raises:
         CompilationError: when the compiler fails (its stderr is in the message).
     """
-    key = cache_key(key_parts, options)
+    key = cache_key(
+        [*key_parts, *(hashlib.sha256(x.encode()).hexdigest() for x in extra_sources)], options
+    )
     if not options.compile:
         t0 = time.perf_counter()
         fs = list(build())
@@ -161,7 +167,7 @@ def load_or_build(
             cached = lib.exists()  # another process built it while we waited
             if not cached:
                 build_s, compile_s = _generate_and_compile(
-                    prefix, key, lib, build, options, directory
+                    prefix, key, lib, build, options, directory, extra_sources
                 )
     t2 = time.perf_counter()
     out = {n: ca.external(n, str(lib)) for n in names}
@@ -181,38 +187,56 @@ _HIDDEN = '__attribute__((visibility("hidden"))) int '
 _SIGNATURE = "(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)"
 
 
-def split_largest_function(text: str, min_share: float = 0.3) -> list[str] | None:
-    """Split generated C into two translation units that gcc can compile in parallel.
+def split_functions(text: str, min_share: float = 0.1) -> list[str] | None:
+    """Split generated C into translation units that gcc can compile in parallel.
 
-    gcc spends the time of a CasADi library in its largest function (the residual DeLaN's
-    Jacobian: ~2/3 of the file), and one file is one core. The largest ``casadi_fN`` moves to
-    a file of its own (the shared preamble — macros, sparsity patterns, helpers — copied in,
-    the function made hidden-global), the other file keeps a prototype. Same code, same
-    flags; ``None`` when no function is large enough to be worth it.
+    gcc spends the time of a CasADi library in its largest functions, and one file is one
+    core. Every ``casadi_fN`` of at least ``min_share`` of the file moves to a file of its
+    own (the shared preamble — macros, constants, helpers — copied in); the last unit keeps
+    everything else. All ``casadi_fN`` become hidden globals with prototypes in every unit,
+    since a moved function may call others. Same code, same flags; ``None`` when no
+    function is large enough to be worth it.
     """
     matches = list(_FUNC_RE.finditer(text))
     if not matches:
         return None
     spans = [(m, text.index("\n}\n", m.end()) + 3) for m in matches]
-    m, end = max(spans, key=lambda s: s[1] - s[0].start())
-    if (end - m.start()) < min_share * len(text):
+    big = [(m, end) for m, end in spans if (end - m.start()) >= min_share * len(text)]
+    if not big:
         return None
     # The preamble's global helpers (casadi_project, casadi_version, ...) stay defined in
-    # the second unit; the first gets private copies.
+    # the last unit; the others get private copies.
     preamble = _GLOBAL_DEF_RE.sub(r"static \1", text[: matches[0].start()]).replace(
         "CASADI_SYMBOL_EXPORT ", "static "
     )
-    func = text[m.start() : end].replace("static int ", _HIDDEN, 1)
     closing = '\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n'
-    rest = text[: m.start()] + _HIDDEN + m.group(1) + _SIGNATURE + ";\n" + text[end:]
-    return [preamble + func + closing, rest]
+    protos = "".join(_HIDDEN + m.group(1) + _SIGNATURE + ";\n" for m in matches)
+    units = [
+        preamble + protos + text[m.start() : end].replace("static int ", _HIDDEN, 1) + closing
+        for m, end in big
+    ]
+    moved = {m.start() for m, _ in big}
+    rest, last = [text[: matches[0].start()], protos], matches[0].start()
+    for m, end in spans:
+        rest.append(text[last : m.start()])
+        if m.start() not in moved:
+            rest.append(text[m.start() : end].replace("static int ", _HIDDEN, 1))
+        last = end
+    rest.append(text[last:])
+    return [*units, "".join(rest)]
 
 
-def _compile(source: Path, lib: Path, options: BuildOptions) -> None:
-    """Compile generated C ``source`` into the shared library ``lib`` (2 units in parallel
-    when :func:`split_largest_function` finds a dominant function)."""
+def _compile(
+    source: Path, lib: Path, options: BuildOptions, extra_sources: Sequence[str] = ()
+) -> None:
+    """Compile generated C ``source`` (and ``extra_sources``) into the shared library ``lib``
+    (several units in parallel when :func:`split_functions` finds large functions)."""
     omp = ["-fopenmp"] if options.threads > 1 else []
-    parts = split_largest_function(source.read_text())
+    parts = split_functions(source.read_text())
+    if parts is None and extra_sources:
+        parts = [source.read_text()]
+    if parts is not None:
+        parts = [*parts, *extra_sources]
     if parts is None:
         cmds = [
             [
@@ -267,6 +291,7 @@ def _generate_and_compile(
     build: Callable[[], Sequence[ca.Function]],
     options: BuildOptions,
     directory: Path,
+    extra_sources: Sequence[str] = (),
 ) -> tuple[float, float]:
     """Generate C for ``build()``'s functions and compile it to ``lib`` (atomic rename);
     returns (build_s, compile_s)."""
@@ -281,9 +306,49 @@ def _generate_and_compile(
         build_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         tmp_lib = Path(tmp) / "lib.so"
-        _compile(Path(tmp) / cname, tmp_lib, options)
+        _compile(Path(tmp) / cname, tmp_lib, options, extra_sources)
         compile_s = time.perf_counter() - t1
         staged = directory / f".{lib.name}.{os.getpid()}.tmp"
         shutil.copyfile(tmp_lib, staged)
         os.replace(staged, lib)
     return build_s, compile_s
+
+
+def compile_c_library(name: str, source: str, options: BuildOptions) -> Path:
+    """A shared library of the C ``source``, compiled once into the cache directory (keyed
+    by the source, compiler and flags) and returned from there afterwards.
+
+    Raises:
+        CompilationError: when the compiler fails.
+    """
+    key = cache_key([source], options)
+    directory = options.resolved_cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    lib = directory / f"{name}_{key[:12]}.so"
+    if lib.exists():
+        return lib
+    with _build_lock(lib.with_name(lib.name + ".lock")):
+        if lib.exists():
+            return lib
+        with tempfile.TemporaryDirectory(prefix="cadelac_cc_") as tmp:
+            src = Path(tmp) / f"{name}.c"
+            src.write_text(source)
+            cmd = [
+                options.compiler,
+                "-shared",
+                "-fPIC",
+                *options.flags,
+                "-o",
+                str(src.with_suffix(".so")),
+                str(src),
+                "-lm",
+            ]
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if proc.returncode != 0:
+                raise CompilationError(
+                    f"compiling failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
+                )
+            staged = directory / f".{lib.name}.{os.getpid()}.tmp"
+            shutil.copyfile(src.with_suffix(".so"), staged)
+            os.replace(staged, lib)
+    return lib

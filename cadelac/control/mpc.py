@@ -104,7 +104,13 @@ class MPCController:
         self.kp = np.asarray(s.fallback_kp, dtype=float)
         self.kd = np.asarray(s.fallback_kd, dtype=float)
         fns, self.build_info = load_prep_functions(
-            ode, N, s.dt, s.integrator_steps, s.residual_sensitivity == "frozen", s.build
+            ode,
+            N,
+            s.dt,
+            s.integrator_steps,
+            s.residual_sensitivity == "frozen",
+            s.build,
+            s.jacobian_stride,
         )
         self._fns = fns
         self.layout = OcpQpLayout(N, self.nx, self.nu)

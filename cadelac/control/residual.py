@@ -47,6 +47,11 @@ class ResidualFunctions:
         H, c, g, tau: the functions; with ``theta`` each takes it as its last input.
         theta: the weights of the parametric form (read-only float64, (n_theta,)), or None
             for the constant form.
+        architecture: for a residual DeLaN exported by :mod:`cadelac.dynamics.casadi_export`,
+            its ``DeLaNArchitecture`` (None for other residuals): the compiled MPC then
+            evaluates the terms with :mod:`cadelac.control.delan_kernel`.
+        delan_weights: that DeLaN's flat weights (the same as ``theta`` in the parametric
+            form; kept in the constant form too, for the kernel).
     """
 
     H: ca.Function
@@ -54,6 +59,8 @@ class ResidualFunctions:
     g: ca.Function
     tau: ca.Function
     theta: np.ndarray | None = None
+    architecture: Any = None
+    delan_weights: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         nq = self.H.size1_out(0)
@@ -66,6 +73,14 @@ class ResidualFunctions:
             theta.setflags(write=False)
             object.__setattr__(self, "theta", theta)
             extra = [theta.size]
+        if self.architecture is not None:
+            w = np.array(self.delan_weights, dtype=float).reshape(-1)
+            if w.shape != (self.architecture.n_theta,) or not np.isfinite(w).all():
+                raise ConfigError(
+                    f"the DeLaN's weights must be {self.architecture.n_theta} finite numbers"
+                )
+            w.setflags(write=False)
+            object.__setattr__(self, "delan_weights", w)
         expected = {
             "H_res": (self.H, [nq, nz, *extra], (nq, nq)),
             "c_res": (self.c, [nq, nq, nz, *extra], (nq, 1)),
@@ -121,7 +136,14 @@ class ResidualFunctions:
                 f.name(), args, [f(*args, theta)], f.name_in()[:-1], f.name_out()[:1]
             )
 
-        return ResidualFunctions(bind(self.H), bind(self.c), bind(self.g), bind(self.tau))
+        return ResidualFunctions(
+            bind(self.H),
+            bind(self.c),
+            bind(self.g),
+            bind(self.tau),
+            architecture=self.architecture,
+            delan_weights=self.delan_weights,
+        )
 
     @classmethod
     def coerce(cls, obj: Any, weights: ResidualWeights = "parameter") -> ResidualFunctions:
@@ -160,12 +182,20 @@ class ResidualFunctions:
         theta = get("theta") if has_theta else None
         if has_theta and theta is None:
             raise ConfigError("the parametric residual is not bound to weights (theta is None)")
+        # An export of cadelac.dynamics.casadi_export carries its DeLaN's architecture
+        # (parametric form) or its weights (constant form).
+        arch, flat = getattr(obj, "architecture", None), theta
+        delan_weights: Any = getattr(obj, "weights", None)
+        if arch is None and hasattr(delan_weights, "architecture"):
+            arch, flat = delan_weights.architecture, delan_weights.flat()
         out = cls(
             H=get("H_res", "H"),
             c=get("c_res", "c"),
             g=get("g_res", "g"),
             tau=get("tau_res", "tau"),
             theta=theta,
+            architecture=arch,
+            delan_weights=None if arch is None else flat,
         )
         return out.constant() if weights == "constant" else out
 

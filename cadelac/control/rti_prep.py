@@ -28,8 +28,10 @@ import casadi as ca
 
 from cadelac.control.arm_ode import ArmODE
 from cadelac.control.compiled import BuildInfo, BuildOptions, load_or_build, source_digest
-from cadelac.control.discretisation import rk4_stage_function
+from cadelac.control.delan_kernel import DeLaNKernels, kernel_source, load_kernel
+from cadelac.control.discretisation import rk4_stage_function, rk4_stage_given_jacobian
 from cadelac.control.ocp_qp import OcpQpLayout
+from cadelac.errors import ConfigError
 
 
 def _over_stages(
@@ -52,6 +54,7 @@ PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h")
 GENERATOR_SOURCES = tuple(
     str(Path(__file__).with_name(n))
     for n in (
+        "delan_kernel.py",
         "symbolic_rnea.py",
         "arm_ode.py",
         "residual.py",
@@ -69,6 +72,8 @@ def build_prep_functions(
     steps: int = 1,
     threads: int = 1,
     frozen_residual_jacobian: bool = False,
+    jacobian_stride: int = 1,
+    kernel: DeLaNKernels | None = None,
 ) -> list[ca.Function]:
     """The functions of :data:`PREP_NAMES`, uncompiled.
 
@@ -79,8 +84,15 @@ def build_prep_functions(
         frozen_residual_jacobian: residual Jacobian once per interval (see
             :func:`~cadelac.control.discretisation.rk4_stage_function`); no effect without
             a residual.
+        jacobian_stride: with ``frozen_residual_jacobian``, the residual's Jacobian is
+            evaluated at the start of intervals 0, s, 2s, ... only and each value serves its
+            s intervals (``s >= N``: once per step, at the measured state).
+        kernel: the compiled DeLaN kernel, for a frozen DeLaN residual (see
+            :meth:`ArmODE.build`).
     """
-    fns = ode.build()
+    if jacobian_stride < 1:
+        raise ConfigError(f"jacobian_stride must be >= 1, got {jacobian_stride}")
+    fns = ode.build(kernel if frozen_residual_jacobian else None)
     frozen = None
     if frozen_residual_jacobian and fns.residual_jacobian is not None:
         assert fns.ode_frozen is not None
@@ -109,7 +121,26 @@ def build_prep_functions(
     tau_id = tau_id - ca.repmat(p[ode.layout.tau_ext], 1, N)
     sat = ca.fmin(ca.fmax(tau_id, -ca.repmat(tmax, 1, N)), ca.repmat(tmax, 1, N))
     Ur = w_ff * sat
-    Xn, A_all, B_all = _over_stages(stage, N, threads, [X[:, :N], U], [p, *th])
+    if frozen is None or jacobian_stride == 1:
+        Xn, A_all, B_all = _over_stages(stage, N, threads, [X[:, :N], U], [p, *th])
+    else:
+        # The residual Jacobian at the anchors 0, s, 2s, ..., each reused for s intervals
+        # (passed per stage as one column vec(J~), since the stages take columns).
+        nq = ode.nq
+        anchors = list(range(0, N, jacobian_stride))
+        Xa, Ua = X[:, anchors], U[:, anchors]
+        (J_a,) = _over_stages(frozen[0], len(anchors), 1, [Xa[nq:, :], Xa[:nq, :], Ua], [p, *th])
+        J_cols = [ca.vec(J_a[:, i * 2 * nq : (i + 1) * 2 * nq]) for i in range(len(anchors))]
+        J_k = ca.horzcat(*(J_cols[k // jacobian_stride] for k in range(N)))
+        given = rk4_stage_given_jacobian(frozen[1], dt, steps)
+        xs, us, js = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("J", 2 * nq * nq)
+        ps, ths = ca.MX.sym("p", n_p), [ca.MX.sym("theta", n_th)] if n_th else []
+        given_vec = ca.Function(
+            "rk4_stage_given_jacobian_vec",
+            [xs, us, js, ps, *ths],
+            list(given(xs, us, ca.reshape(js, nq, 2 * nq), ps, *ths)),
+        )
+        Xn, A_all, B_all = _over_stages(given_vec, N, threads, [X[:, :N], U, J_k], [p, *th])
     vals = ca.vertcat(ca.vec(A_all), ca.vec(B_all), ca.MX(-1.0))
     a_nz = vals[[int(i) for i in a_src]]
     b = ca.vec(X[:, 1:] - Xn)
@@ -158,6 +189,7 @@ def load_prep_functions(
     steps: int,
     frozen_residual_jacobian: bool,
     options: BuildOptions,
+    jacobian_stride: int = 1,
 ) -> tuple[dict[str, ca.Function], BuildInfo]:
     """The functions of :data:`PREP_NAMES` from the cache, or generated and compiled once.
 
@@ -166,6 +198,22 @@ def load_prep_functions(
     count, compiler flags and the generator's source code.
     """
     frozen = bool(frozen_residual_jacobian and ode.has_residual)
+    # Strides >= N are the same code; only a frozen residual Jacobian has one.
+    stride = min(int(jacobian_stride), N) if frozen else 1
+    # Compiled, a frozen DeLaN residual is evaluated by the C kernel linked into the library.
+    use_kernel = frozen and options.compile and ode.has_kernel_residual
+    extra: list[str] = []
+    if use_kernel:
+        assert ode.residual is not None
+        extra = [kernel_source(ode.residual.architecture)]
+
+    def build() -> list[ca.Function]:
+        kernel = None
+        if use_kernel:
+            assert ode.residual is not None
+            kernel = load_kernel(ode.residual.architecture, options)[0]
+        return build_prep_functions(ode, N, dt, steps, options.threads, frozen, stride, kernel)
+
     parts = [
         ode.fingerprint(),
         source_digest(GENERATOR_SOURCES),
@@ -173,12 +221,14 @@ def load_prep_functions(
         f"dt={dt!r}",
         f"steps={steps}",
         f"frozen={frozen}",
+        *([f"stride={stride}"] if stride > 1 else []),  # stride 1 keeps its older key
     ]
     prefix = "mpc_residual" if ode.has_residual else "mpc_nominal"
     return load_or_build(
         prefix,
         parts,
         PREP_NAMES,
-        lambda: build_prep_functions(ode, N, dt, steps, options.threads, frozen),
+        build,
         options,
+        extra,
     )

@@ -57,6 +57,13 @@ class MPCSettings:
             and the RTI fixed point's feasibility, stay exact); 2.4x faster CaDeLaC steps
             and, on a 300-step closed loop, torques within 8e-5 N·m of ``"exact"`` (the
             exact RK4 sensitivities, checked against finite differences in the tests).
+        residual_jacobian_stride: with ``"frozen"``, evaluate the residual's Jacobian at the
+            start of every s-th interval only (0, s, 2s, ...) and reuse it for the s
+            intervals from there; ``None`` (default) or ``s >= horizon``: once per step, at
+            the measured state, so a CaDeLaC step costs little more than the residual's
+            values at the RK4 points. On 100 closed-loop steps with the demo's trained model
+            and a 3.5 kg context the torques stay within 8e-3 N·m of ``"exact"`` (7.5e-4
+            with s = 1) and the tracking RMSE within 3 % (``bench/bench_sensitivity.py``).
         residual_inertia_scale: factor ``beta`` on the learned inertia inside the MPC's model,
             ``(H + beta H~) qdd = tau - c - g - c~ - g~`` (1 = the paper). Underestimating an
             inertia only slows the response; overestimating it by more than the true inertia
@@ -88,6 +95,7 @@ class MPCSettings:
     torque_cost: TorqueCost = "feedforward"
     integrator_steps: int = 1
     residual_sensitivity: ResidualSensitivity = "frozen"
+    residual_jacobian_stride: int | None = None
     residual_weights: ResidualWeights = "parameter"
     residual_inertia_scale: float = 1.0
     first_iterations: int = 3
@@ -113,6 +121,9 @@ class MPCSettings:
             raise ConfigError(
                 f"residual_sensitivity must be exact|frozen: {self.residual_sensitivity}"
             )
+        stride = self.residual_jacobian_stride
+        if stride is not None and not (isinstance(stride, int) and stride >= 1):
+            raise ConfigError(f"residual_jacobian_stride must be None or an integer >= 1: {stride}")
         if not 0.0 <= float(self.residual_inertia_scale) <= 1.0:
             raise ConfigError(
                 f"residual_inertia_scale must be in [0, 1], got {self.residual_inertia_scale}"
@@ -136,6 +147,12 @@ class MPCSettings:
                 raise ConfigError(f"{name} has {len(getattr(self, name))} entries, expected {n}")
         if self.tau_max is not None and len(self.tau_max) != n:
             raise ConfigError(f"tau_max has {len(self.tau_max)} entries, expected {n}")
+
+    @property
+    def jacobian_stride(self) -> int:
+        """The residual-Jacobian stride in intervals (``horizon`` for once per step)."""
+        s = self.residual_jacobian_stride
+        return self.horizon if s is None else min(s, self.horizon)
 
     @property
     def Q(self) -> np.ndarray:

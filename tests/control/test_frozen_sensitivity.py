@@ -1,25 +1,30 @@
-"""CaDeLaC with the residual Jacobian frozen per interval acts like exact sensitivities."""
+"""CaDeLaC with the residual Jacobian frozen (per interval, per stride, once per step) acts
+like exact sensitivities."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
 from cadelac.control.residual import random_delan_residual
+from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, get_robot
 
 
 def test_frozen_and_exact_residual_sensitivities_give_the_same_torques() -> None:
     nominal = NominalModel(get_robot("panda"))
     residual = random_delan_residual(seed=2)
+    vm = BuildOptions(compile=False)
+    modes: dict[str, MPCSettings] = {
+        "exact": MPCSettings(build=vm, residual_sensitivity="exact"),
+        "frozen": MPCSettings(build=vm, residual_jacobian_stride=1),
+        "stride3": MPCSettings(build=vm, residual_jacobian_stride=3),
+        "once": MPCSettings(build=vm),  # the default: once per step
+    }
     ctrls = {
-        sens: make_controller(
-            "cadelac",
-            settings=MPCSettings(build=BuildOptions(compile=False), residual_sensitivity=sens),
-            nominal=nominal,
-            residual=residual,
-        )
-        for sens in ("exact", "frozen")
+        name: make_controller("cadelac", settings=s, nominal=nominal, residual=residual)
+        for name, s in modes.items()
     }
     exact = ctrls["exact"]
     assert isinstance(exact, MPCController)
@@ -41,4 +46,16 @@ def test_frozen_and_exact_residual_sensitivities_give_the_same_torques() -> None
             x = exact.simulate_interval(np.r_[qd, q], out.tau, exact.model.parameters(z=z))[0]
             qd, q = x[:7], x[7:]
         taus[name] = np.asarray(out_taus)
-    np.testing.assert_allclose(taus["frozen"], taus["exact"], atol=2e-2)
+    for name in ("frozen", "stride3", "once"):
+        np.testing.assert_allclose(taus[name], taus["exact"], atol=2e-2)
+    # ... and the approximations differ from each other (the stride is really applied)
+    assert np.abs(taus["once"] - taus["frozen"]).max() > 1e-7
+
+
+def test_jacobian_stride_validation_and_resolution() -> None:
+    assert MPCSettings().jacobian_stride == 12
+    assert MPCSettings(residual_jacobian_stride=5).jacobian_stride == 5
+    assert MPCSettings(horizon=4, residual_jacobian_stride=5).jacobian_stride == 4
+    for bad in (0, -1, 1.5):
+        with pytest.raises(ConfigError, match="residual_jacobian_stride"):
+            MPCSettings(residual_jacobian_stride=bad)  # type: ignore[arg-type]

@@ -150,7 +150,7 @@ def test_a_retrained_model_of_the_same_architecture_hits_the_cache(
     assert isinstance(second, MPCController)
     assert second.build_info.cached and time.perf_counter() - t0 < 2.0
     assert second.build_info.path == first.build_info.path
-    assert len(list(tmp_path.glob("*.so"))) == 1
+    assert len(list(tmp_path.glob("mpc_*.so"))) == 1  # (plus the DeLaN kernel library)
     # The cached library evaluates the *new* weights: same torques as the VM on them.
     vm = make_controller("cadelac", settings=MPCSettings(build=VM), nominal=nominal, residual=other)
     z = np.array([0.5, -1.0, 0.2])
