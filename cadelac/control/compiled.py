@@ -49,8 +49,8 @@ class BuildOptions:
 
     Attributes:
         compile: generate C and compile it (False: CasADi virtual machine).
-        flags: compiler flags. ``-O1`` compiles the residual model ~10× faster than ``-O3``
-            for ~2× slower code; the benchmark uses ``-O2 -march=native``.
+        flags: compiler flags (the default and the benchmark: ``-O2 -march=native``;
+            ``-O1`` or ``-O0`` compile faster, for tests).
         compiler: C compiler executable.
         threads: OpenMP threads over the horizon's stages (1 = serial, no OpenMP).
         cache_dir: where libraries live; default ``$CADELAC_CACHE_DIR`` or ``~/.cache/cadelac``.

@@ -71,9 +71,9 @@ class MPCSettings:
             H~ learned from few payloads does for light payloads (measured, issue #5 notes).
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
-            the architecture only and a retrained model starts from the cache in about a
-            second instead of recompiling (~60-100 s at -O2 here); the iteration time is
-            the same as with ``"constant"`` within the measurement noise (see
+            the architecture only and a retrained model starts from the cache in 0.05 s
+            instead of recompiling (~5 s at -O2 here with the DeLaN kernels, more for other
+            residuals); the iteration time is within ~3 % of ``"constant"`` (see
             ``bench/bench_mpc.py``). ``"constant"`` bakes the weights into the C code (one
             library per trained model). A residual given only as functions (no weights)
             stays constant.
