@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
+import yaml
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac_cli.common import cli_errors, console
@@ -50,6 +53,33 @@ def timing_table(results: dict) -> Table:
     return table
 
 
+def parse_mpc_options(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings to MPC settings (values parsed as YAML scalars or lists), checked
+    by building :class:`~cadelac.control.settings.MPCSettings` from them.
+
+    Raises:
+        ConfigError: on a malformed item, an unknown key or a value the settings reject.
+    """
+    from cadelac.control.settings import MPCSettings
+
+    known = {f.name for f in dataclasses.fields(MPCSettings)} - {"build", "horizon", "dt"}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise ConfigError(f"--mpc expects KEY=VALUE, got {item!r}")
+        if key not in known:
+            raise ConfigError(f"unknown MPC setting {key!r}; known: {', '.join(sorted(known))}")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--mpc {key}: cannot parse {raw!r}: {e}") from e
+        out[key] = tuple(value) if isinstance(value, list) else value
+    MPCSettings(**out)  # validates the values (raises ConfigError)
+    return out
+
+
 def eval_command(
     controller: Annotated[str, typer.Option(help="nominal, ekf, cadelac, oracle, lqr.")],
     run: Annotated[
@@ -66,15 +96,24 @@ def eval_command(
     workers: Annotated[int, typer.Option(help="Parallel processes.")] = 1,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
+    mpc: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--mpc",
+            help="MPC setting KEY=VALUE (repeatable), e.g. residual_projection=flange.",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
+        options = {"mpc": parse_mpc_options(mpc or [])} if mpc else {}
         cfg = EvalConfig(
             controller=controller,
             scenario=scenario,
             run_dir=str(run) if run else None,
             mode=mode,
             scenario_config=ScenarioConfig(envs=envs, trajs=trajs, seed=seed, duration=duration),
+            options=options,
         )
         check_eval_seed(cfg)
         out_dir = out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}"

@@ -54,6 +54,14 @@ def test_success_prints_the_tables(tmp_path: Path) -> None:
     assert forced.exit_code == 0, forced.output
 
 
+def test_mpc_settings_reach_the_controller(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = invoke("--controller", "nominal", *TINY, "--mpc", "qp_mode=robust", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    res = json.loads((out / "eval_results.json").read_text())
+    assert res["config"]["options"] == {"mpc": {"qp_mode": "robust"}}
+
+
 def test_robot_mode(tmp_path: Path) -> None:
     r = invoke("--controller", "lqr", *TINY, "--mode", "robot", "--out", str(tmp_path / "r"))
     assert r.exit_code == 0, r.output
@@ -69,6 +77,15 @@ def test_robot_mode(tmp_path: Path) -> None:
         (["--controller", "lqr", "--envs", "0"], "envs and trajs must be >= 1"),
         (["--controller", "lqr", "--duration", "-1"], "duration must be > 0 s"),
         (["--controller", "cadelac"], "the cadelac controller needs --run DIR"),
+        (
+            ["--controller", "nominal", "--mpc", "horizon_len=3"],
+            "unknown MPC setting 'horizon_len'",
+        ),
+        (["--controller", "nominal", "--mpc", "qp_mode"], "--mpc expects KEY=VALUE"),
+        (
+            ["--controller", "nominal", "--mpc", "residual_projection=maybe"],
+            "residual_projection must be none|flange",
+        ),
     ],
 )
 def test_user_errors_exit_2_with_a_message(flags: list[str], message: str, tmp_path: Path) -> None:

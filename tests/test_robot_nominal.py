@@ -260,3 +260,20 @@ def test_batch_helpers_equal_loops(panda_nominal: NominalModel) -> None:
     np.testing.assert_array_equal(
         m.ee_position_batch(Q), np.stack([m.ee_pose(q).position for q in Q])
     )
+
+
+def test_self_motion_direction_leaves_the_flange_still(panda_nominal: NominalModel) -> None:
+    rng = np.random.default_rng(5)
+    q = panda_nominal.spec.q_home + 0.4 * rng.normal(size=(6, 7))
+    n, h = panda_nominal.self_motion_batch(q)
+    for i in range(len(q)):
+        assert abs(np.linalg.norm(n[i]) - 1.0) < 1e-12 and n[i][0] >= 0.0
+        assert np.abs(panda_nominal.ee_jacobian(q[i]) @ n[i]).max() < 1e-10
+        assert h[i] == pytest.approx(n[i] @ panda_nominal.mass_matrix(q[i]) @ n[i], rel=1e-12)
+    # Joints 1 and 3 coaxial (q2 = 0): the self-motion is their counter-rotation and its
+    # inertia an order of magnitude below the usual.
+    q0 = panda_nominal.spec.q_home.copy()
+    q0[1] = 0.0
+    n0, h0 = panda_nominal.self_motion_batch(q0[None])
+    np.testing.assert_allclose(np.abs(n0[0]), [2**-0.5, 0, 2**-0.5, 0, 0, 0, 0], atol=1e-9)
+    assert h0[0] < 0.2 * np.median(h)

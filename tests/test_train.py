@@ -315,3 +315,27 @@ def test_cli_train_renders_the_table_and_refuses_an_existing_run(
         app, ["train", "--data", str(tmp_path / "none.h5"), "--run", str(tmp_path / "r2")]
     )
     assert res.exit_code == 2
+
+
+def test_self_motion_prior_removes_inertia_along_the_self_motion(
+    dataset: Path, tmp_path: Path, panda_nominal: NominalModel
+) -> None:
+    """With the physical prior the learned H~ along the self-motion direction shrinks (a
+    payload adds none there; measured here: ratio to the nominal 1.43 -> 0.90 in 15 epochs)."""
+    runs = {
+        mu: train(dataset, tmp_path / f"mu{mu}", _cfg(epochs=15, self_motion_penalty=mu))
+        for mu in (0.0, 1.0)
+    }
+    val = load_training_data(dataset, 7, 5).val
+    batch = val.batch(val.targets[:256])
+    n, h = panda_nominal.self_motion_batch(batch.q.double().numpy())
+    along = {}
+    for mu in runs:
+        model = load_model(tmp_path / f"mu{mu}", "last")
+        with torch.no_grad():
+            H = model.delan.mass_matrix(batch.q, model.encode(batch.history)).double().numpy()
+        along[mu] = np.mean(np.einsum("bi,bij,bj->b", n, H, n) / h)
+    assert along[1.0] < 0.8 * along[0.0], along
+    assert runs[1.0].best_val_loss < 2.0 * runs[0.0].best_val_loss
+    with pytest.raises(ConfigError, match="self_motion_penalty"):
+        _cfg(self_motion_penalty=-1.0)

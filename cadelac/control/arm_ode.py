@@ -23,6 +23,7 @@ Jacobian follows from implicit differentiation at ``a = qdd``:
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from cadelac.control.delan_kernel import DeLaNKernels
 from cadelac.control.residual import ResidualFunctions
-from cadelac.control.symbolic_rnea import rnea_expression
+from cadelac.control.symbolic_rnea import flange_projector_expression, rnea_expression
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import NO_PAYLOAD, Payload
@@ -164,6 +165,7 @@ class ArmODE:
         nominal: NominalModel,
         residual: ResidualFunctions | None = None,
         inertia_scale: float = 1.0,
+        flange_projection: bool = False,
     ) -> None:
         if not nominal.payload.is_empty:
             raise ConfigError("build ArmODE on the unloaded arm; the payload is a parameter")
@@ -173,6 +175,9 @@ class ArmODE:
         self.residual = residual
         # beta on H~: tau_res is affine in qdd, so tau_res(q, qd, beta a) = beta H~ a + c~ + g~.
         self.inertia_scale = float(inertia_scale)
+        # P tau~(q, qd, beta P a): the residual restricted to flange wrenches (see
+        # cadelac.control.symbolic_rnea.flange_projector_expression).
+        self.flange_projection = bool(flange_projection) and residual is not None
         self.nq = nominal.nq
         self.nx = 2 * self.nq
         self.nu = self.nq
@@ -202,13 +207,31 @@ class ArmODE:
             h.update(self.residual.fingerprint().encode())
             if self.inertia_scale != 1.0:  # keeps the cache key of the paper's form unchanged
                 h.update(f"inertia_scale={self.inertia_scale!r}".encode())
+            if self.flange_projection:
+                h.update(b"flange_projection")
         return h.hexdigest()
 
-    def _residual_tau(self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, theta: ca.SX) -> ca.SX:
+    def _projector(self, q: ca.SX) -> ca.SX | None:
+        """The flange projector P(q) (nq, nq), or None without the projection."""
+        if not self.flange_projection:
+            return None
+        return flange_projector_expression(self.nominal.model, q)
+
+    def _raw_residual_tau(self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, theta: ca.SX) -> ca.SX:
+        """The residual model's own ``tau~(q, qd, a; z)`` (no inertia scale, no projection)."""
         assert self.residual is not None
         extra = [theta] if self.n_theta else []
-        a_res = a if self.inertia_scale == 1.0 else self.inertia_scale * a
-        return self.residual.tau(q, qd, a_res, p[self.layout.z], *extra)
+        return self.residual.tau(q, qd, a, p[self.layout.z], *extra)
+
+    def _residual_tau(self, q: ca.SX, qd: ca.SX, a: ca.SX, p: ca.SX, theta: ca.SX) -> ca.SX:
+        """The residual as the MPC uses it: ``P tau~(q, qd, beta P a)`` (``P = I`` without
+        the projection), so that its inertia is ``beta P H~ P`` (still positive semidefinite)."""
+        P = self._projector(q)
+        # beta on H~: tau_res is affine in qdd, so tau_res(q, qd, beta a) = beta H~ a + c~ + g~.
+        a_eff = a if P is None else ca.mtimes(P, a)
+        a_eff = a_eff if self.inertia_scale == 1.0 else self.inertia_scale * a_eff
+        tau = self._raw_residual_tau(q, qd, a_eff, p, theta)
+        return tau if P is None else ca.mtimes(P, tau)
 
     def _inverse_dynamics_expr(
         self,
@@ -257,7 +280,7 @@ class ArmODE:
         the Jacobian is evaluated once per MPC step (the default stride).
         """
         nq = self.nq
-        tau_r = self._residual_tau(q, qd, a, p, theta)
+        tau_r = self._raw_residual_tau(q, qd, a, p, theta)  # a: the effective acceleration
         fd = ca.Function("forward_dynamics", [q, qd, u, p, *th], [ca.cse(qdd)])
         chunks = np.array_split(np.arange(nq), min(RESIDUAL_JACOBIAN_CHUNKS, nq))
         rows = []
@@ -271,7 +294,40 @@ class ArmODE:
         mp = ca.MX.sym("p", p.numel())
         mth = [ca.MX.sym("theta", theta.numel())] if th else []
         ma = fd(mq, mqd, mu, mp, *mth)
-        J = ca.vertcat(*(f(mq, mqd, ma, mp, *mth) for f in rows))
+
+        def raw_jacobian(a_eff: ca.MX) -> ca.MX:
+            return ca.vertcat(*(f(mq, mqd, a_eff, mp, *mth) for f in rows))
+
+        return self._residual_jacobian_mx(mq, mqd, mu, mp, mth, th_name, ma, raw_jacobian)
+
+    def _residual_jacobian_mx(
+        self,
+        mq: ca.MX,
+        mqd: ca.MX,
+        mu: ca.MX,
+        mp: ca.MX,
+        mth: list[ca.MX],
+        th_name: list[str],
+        qdd: ca.MX,
+        raw_jacobian: Callable[[ca.MX], ca.MX],
+    ) -> ca.Function:
+        """``residual_jacobian(q, qd, u, p[, theta]) -> J~`` from the raw residual's Jacobian
+        at an effective acceleration: ``J~ = P ∂tau~/∂(q, qd)|_{a = beta P qdd}`` (``P`` held
+        fixed: with the projection these are inexact sensitivities, the values stay exact).
+        """
+        a_eff = qdd
+        P = None
+        if self.flange_projection:
+            qs = ca.SX.sym("q", self.nq)
+            proj = self._projector(qs)
+            assert proj is not None
+            P = ca.Function("flange_projector", [qs], [ca.cse(proj)])(mq)
+            a_eff = ca.mtimes(P, a_eff)
+        if self.inertia_scale != 1.0:
+            a_eff = self.inertia_scale * a_eff
+        J = raw_jacobian(a_eff)
+        if P is not None:
+            J = ca.mtimes(P, J)
         return ca.Function(
             "residual_jacobian",
             [mq, mqd, mu, mp, *mth],
@@ -285,6 +341,26 @@ class ArmODE:
         """Whether the residual is a DeLaN the C kernel can evaluate
         (:mod:`cadelac.control.delan_kernel`)."""
         return self.residual is not None and self.residual.architecture is not None
+
+    def residual_torque_function(self) -> ca.Function:
+        """``(q, qd, qdd, z) -> tau~`` [N·m]: the residual exactly as this model uses it
+        (inertia scale and projection included), for logging its predictions (CasADi VM).
+
+        Raises:
+            ConfigError: for a model without a residual.
+        """
+        if self.residual is None:
+            raise ConfigError("this model has no residual")
+        nq, lay = self.nq, self.layout
+        q, qd, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "qdd"))
+        z = ca.SX.sym("z", lay.nz)
+        p = ca.vertcat(ca.SX.zeros(lay.z.start), z)
+        w = self.residual.theta
+        theta = ca.DM(w) if w is not None else ca.DM(0, 1)
+        tau = self._residual_tau(q, qd, a, p, ca.SX(theta))
+        return ca.Function(
+            "residual_torque", [q, qd, a, z], [tau], ["q", "qd", "qdd", "z"], ["tau"]
+        )
 
     def _kernel_functions(
         self, kernels: DeLaNKernels
@@ -300,10 +376,14 @@ class ArmODE:
         nq, lay, beta = self.nq, self.layout, self.inertia_scale
         q, qd, u, a = (ca.SX.sym(n, nq) for n in ("q", "qd", "u", "a"))
         p = ca.SX.sym("p", lay.size)
-        Ht, nt = ca.SX.sym("H_res", nq, nq), ca.SX.sym("n_res", nq)
+        Ht_sym, nt_sym = ca.SX.sym("H_res", nq, nq), ca.SX.sym("n_res", nq)
+        Ht, nt = Ht_sym, nt_sym
         J_in = ca.SX.sym("J_res", nq, 2 * nq)
         tau_n = self._inverse_dynamics_expr(q, qd, a, p, ca.SX(0, 1), with_residual=False)
         Jn = ca.jacobian(tau_n, ca.vertcat(q, qd, a))
+        P = self._projector(q)
+        if P is not None:  # the residual as P tau~(q, qd, beta P a)
+            Ht, nt = ca.mtimes(ca.mtimes(P, Ht), P), ca.mtimes(P, nt)
         L = cholesky_sx(Jn[:, 2 * nq :] + beta * Ht)
         bias = ca.substitute(tau_n, a, ca.SX.zeros(nq)) + nt
         qdd = cholesky_solve_sx(L, u + p[lay.tau_ext] - bias)
@@ -311,10 +391,14 @@ class ArmODE:
         sol = cholesky_solve_sx(L, ca.horzcat(-(dID_n + J_in), ca.SX.eye(nq)))
         core = ca.Function(
             "ode_frozen_core",
-            [q, qd, u, p, Ht, nt, J_in],
+            [q, qd, u, p, Ht_sym, nt_sym, J_in],
             ca.cse([qdd, sol[:, nq : 2 * nq], sol[:, :nq], sol[:, 2 * nq :]]),
         )
-        rnea = ca.Function("rnea_payload", [q, qd, a, p], [ca.cse(tau_n)])
+        # the inverse dynamics with the residual's (projected) terms
+        tau_k = tau_n + beta * ca.mtimes(Ht, a) + nt
+        inv_core = ca.Function(
+            "inverse_dynamics_core", [q, qd, a, p, Ht_sym, nt_sym], [ca.cse(tau_k)]
+        )
 
         mq, mqd, mu, ma = (ca.MX.sym(n, nq) for n in ("q", "qd", "u", "qdd"))
         mp = ca.MX.sym("p", lay.size)
@@ -337,19 +421,21 @@ class ArmODE:
         inv = ca.Function(
             "inverse_dynamics",
             [mq, mqd, ma, mp, *mth],
-            [rnea(mq, mqd, ma, mp) + beta * ca.mtimes(H_k, ma) + n_k],
+            [inv_core(mq, mqd, ma, mp, H_k, n_k)],
             ["q", "qd", "qdd", "p", *th_name],
             ["tau"],
         )
-        # J~ = ∂tau~(q, qd, beta a)/∂(q, qd) at a = qdd(q, qd, u) (qdd does not depend on
-        # ode_frozen's J~ input).
+        # J~ at a = qdd(q, qd, u) (qdd does not depend on ode_frozen's J~ input).
         a_at = ode_frozen(mq, mqd, mu, mp, ca.MX.zeros(nq, 2 * nq), *mth)[0]
-        res_jac = ca.Function(
-            "residual_jacobian",
-            [mq, mqd, mu, mp, *mth],
-            [kernels.jacobian(mq, mqd, beta * a_at, mz, theta)],
-            ["q", "qd", "u", "p", *th_name],
-            ["J_res"],
+        res_jac = self._residual_jacobian_mx(
+            mq,
+            mqd,
+            mu,
+            mp,
+            mth,
+            th_name,
+            a_at,
+            lambda a_eff: kernels.jacobian(mq, mqd, a_eff, mz, theta),
         )
         return inv, res_jac, ode_frozen
 

@@ -140,17 +140,25 @@ def build_prediction_model(
     payload: Payload = NO_PAYLOAD,
     residual_weights: ResidualWeights = "parameter",
     residual_inertia_scale: float = 1.0,
+    residual_projection: bool = False,
 ) -> PredictionModel:
     """The prediction model ``name`` (nominal, ekf, cadelac, oracle) on the unloaded arm.
 
     ``residual_weights``: the residual's form (see
-    :meth:`~cadelac.control.residual.ResidualFunctions.coerce`).
+    :meth:`~cadelac.control.residual.ResidualFunctions.coerce`); ``residual_inertia_scale``
+    and ``residual_projection``: see :class:`~cadelac.control.settings.MPCSettings`.
     """
     if name == "cadelac":
         if residual is None:
             raise ConfigError("the 'cadelac' model needs a residual model")
         res = ResidualFunctions.coerce(residual, residual_weights)
-        return ResidualPrediction(ArmODE(nominal, res, inertia_scale=residual_inertia_scale))
+        ode = ArmODE(
+            nominal,
+            res,
+            inertia_scale=residual_inertia_scale,
+            flange_projection=residual_projection,
+        )
+        return ResidualPrediction(ode)
     if residual is not None:
         raise ConfigError(f"the {name!r} model takes no residual")
     ode = ArmODE(nominal)

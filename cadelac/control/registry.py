@@ -97,6 +97,7 @@ def _cadelac(
         residual=residual,
         residual_weights=settings.residual_weights,
         residual_inertia_scale=settings.residual_inertia_scale,
+        residual_projection=settings.residual_projection == "flange",
     )
     return MPCController(model, settings)
 

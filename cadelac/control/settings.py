@@ -21,6 +21,7 @@ from cadelac.errors import ConfigError
 TorqueCost = Literal["absolute", "feedforward"]
 ResidualSensitivity = Literal["exact", "frozen"]
 ResidualWeights = Literal["parameter", "constant"]
+ResidualProjection = Literal["none", "flange"]
 
 PAPER_Q_VELOCITY = (100.0,) * 4 + (50.0,) * 3
 PAPER_Q_POSITION = (1e3,) * 4 + (500.0,) * 3
@@ -69,6 +70,15 @@ class MPCSettings:
             inertia only slows the response; overestimating it by more than the true inertia
             makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
             H~ learned from few payloads does for light payloads (measured, issue #5 notes).
+        residual_projection: ``"flange"`` uses the residual as ``P tau~(q, qd, beta P a)``
+            with ``P(q)`` the orthogonal projector onto ``range(J_flangeᵀ)`` (the torques
+            a wrench at the flange makes): exact for any rigid payload (its torques are
+            such wrenches, ``P ΔH P = ΔH``), and it removes learned inertia in the arm's
+            self-motion mode, where the true inertia can be tiny. ``"none"`` (default): the
+            paper. Measured with the demo's model (2 chirp / 3 lemniscate / 1 pick-place
+            episodes): diverged 0/2, 3/3, 1/1 with ``"flange"`` against 2/2, 0/3, 1/1
+            without, so it is not the default: a model trained without the projection is
+            not consistent with it (see ``TrainConfig.self_motion_penalty``).
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
             the architecture only and a retrained model starts from the cache in 0.05 s
@@ -98,6 +108,7 @@ class MPCSettings:
     residual_jacobian_stride: int | None = None
     residual_weights: ResidualWeights = "parameter"
     residual_inertia_scale: float = 1.0
+    residual_projection: ResidualProjection = "none"
     first_iterations: int = 3
     qp_mode: str = "speed"
     qp_max_iter: int = 50
@@ -127,6 +138,10 @@ class MPCSettings:
         if not 0.0 <= float(self.residual_inertia_scale) <= 1.0:
             raise ConfigError(
                 f"residual_inertia_scale must be in [0, 1], got {self.residual_inertia_scale}"
+            )
+        if self.residual_projection not in ("none", "flange"):
+            raise ConfigError(
+                f"residual_projection must be none|flange: {self.residual_projection}"
             )
         if self.residual_weights not in ("parameter", "constant"):
             raise ConfigError(

@@ -155,3 +155,58 @@ def rnea_expression(
             f[k] = f[k] + Rf
             n[k] = n[k] + ca.mtimes(R[i], n[i]) + ca.cross(p[i], Rf)
     return ca.vertcat(*tau)
+
+
+def last_joint_jacobian_expression(model: pin.Model, q: ca.SX) -> ca.SX:
+    """Geometric Jacobian (6, nq) of the last joint's frame, in world coordinates:
+    column i = ``[z_i × (o_n - o_i); z_i]`` with ``z_i``, ``o_i`` joint i's axis and origin.
+
+    Its row space is that of the Jacobian of any point and frame rigidly attached to the last
+    link (a change of point or frame is an invertible row transform), which is what
+    :func:`flange_projector_expression` needs.
+
+    Raises:
+        ConfigError: for a joint type other than revolute RX/RY/RZ, or a branched chain.
+    """
+    nq = model.nq
+    Rs: list[ca.SX] = []
+    os_: list[ca.SX] = []
+    zs: list[ca.SX] = []
+    for i in range(nq):
+        j = model.joints[i + 1]
+        if j.shortname() not in _AXES:
+            raise ConfigError(
+                f"symbolic kinematics supports revolute joints only, got {j.shortname()}"
+            )
+        if model.parents[i + 1] != i:
+            raise ConfigError("symbolic kinematics supports serial chains only")
+        placement = model.jointPlacements[i + 1]
+        R_p = Rs[-1] if Rs else ca.SX.eye(3)
+        o_p = os_[-1] if os_ else ca.SX.zeros(3)
+        o_i = o_p + ca.mtimes(R_p, ca.SX(placement.translation))
+        R_j = ca.mtimes(R_p, ca.SX(placement.rotation))
+        axis = _AXES[j.shortname()]
+        zs.append(R_j[:, axis])  # the joint rotation leaves its own axis unchanged
+        Rs.append(ca.mtimes(R_j, _rot_axis(axis, q[i])))
+        os_.append(o_i)
+    o_n = os_[-1]
+    cols = [ca.vertcat(ca.cross(zs[i], o_n - os_[i]), zs[i]) for i in range(nq)]
+    return ca.horzcat(*cols)
+
+
+def flange_projector_expression(model: pin.Model, q: ca.SX, damping: float = 1e-9) -> ca.SX:
+    """``P = Jᵀ (J Jᵀ + damping I)^-1 J`` (nq, nq): the orthogonal projector onto the joint
+    torques a wrench at the flange can produce (``range(Jᵀ)``), J the last link's Jacobian.
+
+    Why: a rigid payload's effect on the dynamics is such a wrench, ``tau_p = Jᵀ w`` (its
+    inertia ``ΔH = Jᵀ Λ J``), so ``P ΔH P = ΔH`` and ``P tau_p = tau_p`` exactly, while a learned
+    residual is free to put inertia in the arm's self-motion (null-space) mode too, where
+    the true inertia can be tiny (joints 1 and 3 coaxial at q2 = 0): see
+    :class:`cadelac.control.settings.MPCSettings` ``residual_projection``. ``damping`` [m²]
+    keeps ``P`` defined at kinematic singularities.
+    """
+    J = last_joint_jacobian_expression(model, q)
+    from cadelac.control.arm_ode import cholesky_solve_sx, cholesky_sx  # no import cycle at load
+
+    L = cholesky_sx(ca.mtimes(J, J.T) + damping * ca.SX.eye(6))
+    return ca.mtimes(J.T, cholesky_solve_sx(L, J))

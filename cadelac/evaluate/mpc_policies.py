@@ -55,7 +55,6 @@ class MPCPolicy:
             model = load_model(Path(context.run_dir))
             runtime = ContextEncoderRuntime(model)
             residual = export_residual(model)
-            self._residual = residual.tau_res
             self.context = ContextEstimator(
                 self.nominal,
                 runtime.encode,
@@ -73,6 +72,8 @@ class MPCPolicy:
             payload=NO_PAYLOAD if name == "oracle" else None,
             nominal=self.nominal,
         )
+        if name == "cadelac":  # the residual as the MPC uses it (projection, scale)
+            self._residual = self.controller.model.ode.residual_torque_function()  # type: ignore[attr-defined]
         # Until the history holds n_h measured samples the encoder would see padding it was
         # never trained on, and a context from it can ask for absurd residual torques (seen:
         # -45 N·m on joint 7 at rest). CaDeLaC therefore starts as the nominal MPC ("no

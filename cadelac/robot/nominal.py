@@ -124,6 +124,28 @@ class NominalModel:
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         ).copy()
 
+    def self_motion_batch(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's self-motion direction and its nominal inertia at (B, nq) configurations.
+
+        ``n`` (B, nq) is the unit vector spanning the null space of the EE Jacobian (joint
+        motion that leaves the flange still; the smallest right-singular vector, sign
+        fixed by ``n_0 >= 0``), ``h_n = nᵀ H(q) n`` (B,) [kg·m²]. A rigid payload adds no
+        inertia along ``n`` (its inertia is ``Jᵀ Λ J``), while ``h_n`` is small where joints
+        1 and 3 are coaxial (q2 = 0). For an arm without redundancy (nq <= 6) ``n`` is zero.
+        """
+        q = np.asarray(q, dtype=float)
+        n_out = np.zeros_like(q)
+        h_out = np.zeros(q.shape[0])
+        if self.nq <= 6:
+            return n_out, h_out
+        for i in range(q.shape[0]):
+            J = self.ee_jacobian(q[i])
+            n = np.linalg.svd(J)[2][-1]
+            n = n if n[0] >= 0 else -n
+            n_out[i] = n
+            h_out[i] = n @ self.mass_matrix(q[i]) @ n
+        return n_out, h_out
+
     # --- batched helpers --------------------------------------------------------------------
     def rnea_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Inverse dynamics for (B, nq) arrays, returns (B, nq) [N·m]."""

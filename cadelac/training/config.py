@@ -74,6 +74,14 @@ class TrainConfig:
             averaged over the training configurations. Without it the data barely constrain
             H~ where accelerations are small, and the learned H~ on joint 7 came out 3-7x the
             joint's own inertia on the unloaded arm, which destabilises the 50 Hz MPC.
+        self_motion_penalty: weight μ of the physical prior "a payload adds no inertia in
+            the arm's self-motion direction", ``μ mean_b (nᵀ H~ n / h_n)²`` with ``n`` the
+            unit null-space direction of the EE Jacobian at the sample's q and
+            ``h_n = nᵀ H n`` the nominal inertia along it
+            (:meth:`cadelac.robot.NominalModel.self_motion_batch`). Why: where joints 1 and
+            3 are nearly coaxial h_n is ~10x smaller than elsewhere; learned inertia along
+            n then outweighs the true one several times over and the 50 Hz MPC oscillates
+            and diverges on joints 1/3 (measured on the demo's chirp episodes). 0 disables.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -87,6 +95,7 @@ class TrainConfig:
     val_batch_size: int = 8192
     max_train_windows: int = 0
     inertia_penalty: float = 1e-3
+    self_motion_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads", "val_batch_size"):
@@ -98,6 +107,8 @@ class TrainConfig:
             raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
         if not float(self.inertia_penalty) >= 0.0:
             raise ConfigError(f"inertia_penalty must be >= 0, got {self.inertia_penalty}")
+        if not float(self.self_motion_penalty) >= 0.0:
+            raise ConfigError(f"self_motion_penalty must be >= 0, got {self.self_motion_penalty}")
         if int(self.max_train_windows) < 0:
             raise ConfigError(f"max_train_windows must be >= 0, got {self.max_train_windows}")
         self.noise.check_joints(self.model.nq)

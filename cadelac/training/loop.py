@@ -258,6 +258,11 @@ def train(
     torch.manual_seed(config.seed)
     model = ContextualDeLaN(mc)
     inertia_scale = _nominal_inertia_scale(data_attrs.robot, data.train, device)
+    self_motion = (
+        _self_motion_table(data_attrs.robot, data.train, device)
+        if config.self_motion_penalty > 0.0
+        else None
+    )
     mean, std = data.train.history_statistics()
     model.fit_normalization(mean, std, data.train.target_rms())
     train_set = (
@@ -300,11 +305,19 @@ def train(
                 z = model.encode(batch.history)
                 pred = model.delan(batch.q, batch.qd, batch.qdd, z)
                 loss = normalised_loss(pred, batch.tau_res, model.tau_res_scale)
+                if config.inertia_penalty > 0.0 or self_motion is not None:
+                    H_res = model.delan.mass_matrix(batch.q, z)
                 if config.inertia_penalty > 0.0:
-                    H_diag = torch.diagonal(model.delan.mass_matrix(batch.q, z), dim1=-2, dim2=-1)
+                    H_diag = torch.diagonal(H_res, dim1=-2, dim2=-1)
                     loss = loss + config.inertia_penalty * torch.mean(
                         torch.sum(torch.square(H_diag / inertia_scale), dim=-1)
                     )
+                if self_motion is not None:
+                    rows = rows_all[b * B : (b + 1) * B]
+                    n_dir = self_motion[0].index_select(0, rows)  # (B, nq)
+                    h_n = self_motion[1].index_select(0, rows)  # (B,)
+                    along = torch.einsum("bi,bij,bj->b", n_dir, H_res, n_dir)
+                    loss = loss + config.self_motion_penalty * torch.mean(torch.square(along / h_n))
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     last_path = rd.checkpoint_dir / "last.pt"
@@ -372,6 +385,23 @@ def _nominal_inertia_scale(robot: str, windows: WindowSet, device: torch.device)
     idx = np.linspace(0, len(q_all) - 1, min(256, len(q_all))).astype(int)
     h = np.mean([np.diag(nominal.mass_matrix(q_all[i].astype(float))) for i in idx], axis=0)
     return torch.as_tensor(h, dtype=torch.float32, device=device)
+
+
+def _self_motion_table(
+    robot: str, windows: WindowSet, device: torch.device
+) -> tuple[Tensor, Tensor]:
+    """Per feature row: the self-motion direction n (N, nq) and its nominal inertia h_n (N,)
+    (:meth:`~cadelac.robot.NominalModel.self_motion_batch`; ~37 µs per row here)."""
+    from cadelac.robot import NominalModel, get_robot
+
+    nominal = NominalModel(get_robot(robot))
+    q_all = windows.features[:, : windows.nq].cpu().double().numpy()
+    n, h = nominal.self_motion_batch(q_all)
+    h = h.clip(min=1e-6)  # (h_n > 0 for a positive definite H; guards the division)
+    return (
+        torch.as_tensor(n, dtype=torch.float32, device=device),
+        torch.as_tensor(h, dtype=torch.float32, device=device),
+    )
 
 
 def _metrics_row(s: EpochStats, joints: tuple[str, ...]) -> dict[str, Any]:

@@ -102,9 +102,12 @@ def test_unsupported_architecture_is_refused() -> None:
         kernel_source(bad)
 
 
-@pytest.mark.parametrize("weights", ["parameter", "constant"])
+@pytest.mark.parametrize(
+    ("weights", "projection"),
+    [("parameter", "none"), ("constant", "none"), ("parameter", "flange")],
+)
 def test_compiled_mpc_with_the_kernels_matches_the_sx_model(
-    weights: str, build: BuildOptions, tmp_path: Path
+    weights: str, projection: str, build: BuildOptions, tmp_path: Path
 ) -> None:
     """The kernel path (compiled) and the SX path (CasADi's VM) give the same torques."""
     nominal = NominalModel(get_robot("panda"))
@@ -114,7 +117,11 @@ def test_compiled_mpc_with_the_kernels_matches_the_sx_model(
     ctrls = {
         kind: make_controller(
             "cadelac",
-            settings=MPCSettings(build=opts, residual_weights=weights),  # type: ignore[arg-type]
+            settings=MPCSettings(
+                build=opts,
+                residual_weights=weights,  # type: ignore[arg-type]
+                residual_projection=projection,  # type: ignore[arg-type]
+            ),
             nominal=nominal,
             residual=res,
         )
