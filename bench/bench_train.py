@@ -7,8 +7,8 @@ Usage::
     .venv/bin/python bench/bench_train.py --device cuda   # where present
 
 Measures a full Adam step (batch gather excluded: it is an index_select, ~1 % of the step)
-of (i) this project's model: forward-mode q-Jacobians in the DeLaN and the hand-written
-LSTM backward, and (ii) a naive reference in the same process: ``nn.LSTM`` and a DeLaN whose
+of (i) this project's model: forward-mode q-Jacobians in the DeLaN (and ``nn.LSTM``), and
+(ii) a naive reference in the same process: the same ``nn.LSTM`` and a DeLaN whose
 c~ and g~ come from nested reverse-mode autograd (``create_graph=True``), the way the
 original DeLaN code computes them. Reports the median of ``--repeats`` timing blocks (this
 VM's 2 vCPUs are shared, so single blocks vary a lot) and projects the time of one epoch over

@@ -6,6 +6,11 @@
 The window holds the samples *before* the current step k, exactly what the controller has
 when it plans step k. The normalisation statistics are buffers: they are fitted on the
 training data once, saved with the weights and applied identically online.
+
+The LSTM is ``nn.LSTM`` (oneDNN on CPU, cuDNN on CUDA). An earlier hand-written BPTT (and a
+layer-wavefront variant of it) were measured against it side by side on the paper's sizes
+(batch 1024, 15 steps, 5 × 10 units, forward + backward, 2 threads): 33 ms each against
+29 ms for ``nn.LSTM`` (37–39 ms against 37 ms with 1 thread), so the stock one stays.
 """
 
 from __future__ import annotations
@@ -13,7 +18,6 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from cadelac.dynamics.lstm import lstm_last_output
 from cadelac.errors import ConfigError
 
 
@@ -51,4 +55,5 @@ class HistoryEncoder(nn.Module):
     def forward(self, history: Tensor) -> Tensor:
         """Context z (B, nz) from raw, unnormalised histories (B, n_h, n_features)."""
         x = (history - self.input_mean) / self.input_std
-        return self.head(lstm_last_output(self.lstm, x))
+        out, _ = self.lstm(x)
+        return self.head(out[:, -1])

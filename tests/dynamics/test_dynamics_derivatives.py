@@ -1,5 +1,5 @@
-"""Exact q-derivatives of the DeLaN networks and the hand-written LSTM backward, in float64,
-against autograd and finite differences."""
+"""Exact q-derivatives of the DeLaN networks, in float64, against autograd and finite
+differences."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from cadelac.dynamics.delan import ResidualDeLaN
-from cadelac.dynamics.lstm import lstm_last_output
 from cadelac.dynamics.mlp import JacobianMLP
 
 NQ, NZ = 7, 10
@@ -114,29 +113,3 @@ def _naive_tau_graph(delan: ResidualDeLaN, q, qd, qdd, z) -> torch.Tensor:
     )
     gV = torch.autograd.grad(delan.potential(q, z).sum(), q, create_graph=True)[0]
     return (H @ qdd.unsqueeze(-1)).squeeze(-1) + Hdot_qd - 0.5 * dquad + gV
-
-
-@pytest.mark.parametrize("layers", [1, 3])
-def test_lstm_last_output_matches_nn_lstm(layers: int) -> None:
-    torch.manual_seed(0)
-    lstm = torch.nn.LSTM(21, 10, num_layers=layers, batch_first=True).double()
-    _perturb(lstm, 7, 0.3)
-    x = torch.randn(5, 15, 21, dtype=torch.float64, requires_grad=True)
-    ref = lstm(x)[0][:, -1]
-    out = lstm_last_output(lstm, x)
-    torch.testing.assert_close(out, ref, rtol=0, atol=1e-13)
-    w = torch.randn_like(out)
-    wrt = [x, *lstm.parameters()]
-    for a, b in zip(
-        torch.autograd.grad((out * w).sum(), wrt),
-        torch.autograd.grad((ref * w).sum(), wrt),
-        strict=True,
-    ):
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
-
-
-def test_lstm_gradcheck() -> None:
-    torch.manual_seed(1)
-    lstm = torch.nn.LSTM(4, 3, num_layers=2, batch_first=True).double()
-    x = torch.randn(2, 5, 4, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda x: lstm_last_output(lstm, x), (x,))
