@@ -31,7 +31,7 @@ class DemoReport:
 def run_demo(
     out: Path,
     *,
-    envs: int = 12,
+    envs: int = 30,
     trajs: int = 5,
     workers: int | None = None,
     eval_envs: int = 2,

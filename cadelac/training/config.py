@@ -81,7 +81,9 @@ class TrainConfig:
             (:meth:`cadelac.robot.NominalModel.self_motion_batch`). Why: where joints 1 and
             3 are nearly coaxial h_n is ~10x smaller than elsewhere; learned inertia along
             n then outweighs the true one several times over and the 50 Hz MPC oscillates
-            and diverges on joints 1/3 (measured on the demo's chirp episodes). 0 disables.
+            and diverges on joints 1/3 (measured on the demo's chirp episodes). With it (and
+            the quick preset on 31 envs × 5 trajectories) no closed-loop episode of the
+            demo's scenarios diverged, against 2 of 6 without (issue #5 notes). 0 disables.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -95,7 +97,7 @@ class TrainConfig:
     val_batch_size: int = 8192
     max_train_windows: int = 0
     inertia_penalty: float = 1e-3
-    self_motion_penalty: float = 0.0
+    self_motion_penalty: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads", "val_batch_size"):
@@ -147,9 +149,11 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table III: 3000 epochs of batch 1024 at lr 5e-4 (GPU-sized).
     "paper": {"epochs": 3000},
-    # CPU-sized: the paper's architecture and noise, a few minutes on 2 cores for ~30 envs.
-    # A larger step compensates for the ~100x fewer updates than the paper's schedule.
-    "quick": {"epochs": 40, "lr": 3e-3},
+    # CPU-sized: the paper's architecture and noise, ~6 min on 2 cores for 31 envs × 5
+    # trajectories. A larger step compensates for the ~100x fewer updates than the paper's
+    # schedule; 120 epochs, not 40: at 40 the model is under-trained (residual RMSE ratios
+    # 0.59/0.72 on joints 1/7 against 0.36/0.32 at 120, bench/bench_delan_accuracy.py).
+    "quick": {"epochs": 120, "lr": 3e-3},
     # Seconds: CI smoke runs of the CLI and the demo.
     "smoke": {"epochs": 2, "max_train_windows": 4096},
 }
