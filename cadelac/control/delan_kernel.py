@@ -158,9 +158,11 @@ INLINE void matTvec(const real* W, const real* y, real* x, int n_out, int n_in) 
   }
 }
 
-/* An MLP (hidden activation act, linear output) at x; its layer pointers into theta go to
-   Ws/bs, the hidden activations' derivatives to d[l*MAXW + i]. With xd (first nxd inputs of
-   the tangent, the others zero): the output tangent to outd. Returns theta after the net. */
+/* An MLP (hidden activation act, linear output) at x; its weight matrices' pointers into
+   theta go to Ws, the hidden activations' derivatives to d[l*MAXW + i]. With xd (first nxd
+   inputs of the tangent, the others zero): the output tangent to outd. Returns theta after
+   the net. (mlp_jac below walks the layers the same way, carrying the q-Jacobians too; this
+   one stays lean: it runs at every RK4 point.) */
 INLINE const real* mlp(const real* th, int layers, const int* w, int act, const real* x,
                        const real* xd, int nxd, const real** Ws, real* d, real* out,
                        real* outd) {
