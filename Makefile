@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-deploy install-robot test-hardware clean
+.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy install-robot test-hardware clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,9 @@ bench-train: $(STAMP)
 
 bench-mpc: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python bench/bench_mpc.py
+
+bench-sensitivity: $(STAMP)
+	$(BIN)/python bench/bench_sensitivity.py
 
 install-robot: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[robot]'
