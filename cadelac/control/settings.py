@@ -63,8 +63,9 @@ class MPCSettings:
             intervals from there; ``None`` (default) or ``s >= horizon``: once per step, at
             the measured state, so a CaDeLaC step costs little more than the residual's
             values at the RK4 points. On 100 closed-loop steps with the demo's trained model
-            and a 3.5 kg context the torques stay within 8e-3 N·m of ``"exact"`` (7.5e-4
-            with s = 1) and the tracking RMSE within 3 % (``bench/bench_sensitivity.py``).
+            and a 3.8 kg context the torques stay within 1.2e-2 N·m of ``"exact"`` (5.4e-4
+            with s = 1) and the tracking RMSE within 10 %, mostly lower
+            (``bench/bench_sensitivity.py --run runs/demo/run``).
         residual_inertia_scale: factor ``beta`` on the learned inertia inside the MPC's model,
             ``(H + beta H~) qdd = tau - c - g - c~ - g~`` (1 = the paper). Underestimating an
             inertia only slows the response; overestimating it by more than the true inertia
