@@ -24,12 +24,12 @@ forward-over-reverse for the Hessians of ``½|y|²`` and ``V~``), then
 (``L_m = ∂L/∂q_m``; with the inertia scale beta the caller passes ``beta a``).
 
 Why: CasADi's SX code of these terms is ~20k scalar instructions of straight-line code
-(~10 µs per evaluation here, measured; the Jacobian ~115k, ~50 s of gcc), the kernel
-~2.8 µs, and the MPC evaluates the terms at 4 RK4 points on each of N = 12 intervals per
-step. The source depends on the architecture only (:class:`DeLaNArchitecture`), so one
-compiled kernel serves every trained model of it; it is compiled once into the cache (for
-the Python-side Functions) and linked into the MPC's library
-(:func:`cadelac.control.compiled.load_or_build`'s ``extra_sources``).
+(~10 µs per evaluation here, measured through CasADi; the Jacobian ~115k, ~50 s of gcc
+and ~45 µs), the kernels ~2.7 µs and ~19 µs (measured in a C loop), and the MPC evaluates
+the terms at 4 RK4 points on each of N = 12 intervals per step. The source depends on the
+architecture only (:class:`DeLaNArchitecture`), so one compiled kernel serves every trained
+model of it; it is compiled once into the cache (for the Python-side Functions) and linked
+into the MPC's library (:func:`cadelac.control.compiled.load_or_build`'s ``extra_sources``).
 
 Parity with the SX export is tested (values and Jacobian).
 """
