@@ -2,14 +2,20 @@
 
 Usage::
 
-    .venv/bin/python bench/bench_delan_accuracy.py        # collect 30 envs, quick preset
+    .venv/bin/python bench/bench_delan_accuracy.py        # collect 100 envs, quick preset
+    .venv/bin/python bench/bench_delan_accuracy.py --envs 30 --epochs 40
     .venv/bin/python bench/bench_delan_accuracy.py --data d.h5 --preset quick --epochs 60
 
-Collects (unless ``--data`` is given) a dataset with ``cadelac collect --envs 30 --trajs 5``,
+Collects (unless ``--data`` is given) a dataset with ``cadelac collect --envs N --trajs 5``,
 trains the given preset into a fresh run directory and prints, per joint, the validation
 RMSE of the residual torque for the nominal model (which predicts zero residual) and the
 learned model, and their ratio. Goal: ratio <= 0.35 on every joint (the paper reports
 0.12-0.42x in simulation).
+
+Measured with the same two commands run by hand (``cadelac collect --envs 100 --trajs 5``,
+``cadelac train --preset quick``; 17 s + 22 min on 2 cores): ratios [0.22, 0.16, 0.16, 0.13,
+0.14, 0.10, 0.14]. With 30 envs the quick preset gives [0.35, 0.23, 0.24, 0.21, 0.19, 0.25,
+0.57] (joint 7 misses): the default is 100.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--data", type=Path, default=None)
-    ap.add_argument("--envs", type=int, default=30)
+    ap.add_argument("--envs", type=int, default=100)
     ap.add_argument("--trajs", type=int, default=5)
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--epochs", type=int, default=None)
