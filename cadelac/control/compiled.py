@@ -167,7 +167,7 @@ def load_or_build(
             cached = lib.exists()  # another process built it while we waited
             if not cached:
                 build_s, compile_s = _generate_and_compile(
-                    prefix, key, lib, build, options, directory, extra_sources
+                    prefix, key, lib, build, options, extra_sources
                 )
     t2 = time.perf_counter()
     out = {n: ca.external(n, str(lib)) for n in names}
@@ -284,13 +284,20 @@ def _compile(
             raise CompilationError(f"linking failed ({' '.join(link)}):\n{proc2.stderr[-4000:]}")
 
 
+def _install(built: Path, lib: Path) -> None:
+    """Copy ``built`` to ``lib`` atomically (a staged copy in ``lib``'s directory, then a
+    rename), so a concurrent reader never loads a half-written library."""
+    staged = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
+    shutil.copyfile(built, staged)
+    os.replace(staged, lib)
+
+
 def _generate_and_compile(
     prefix: str,
     key: str,
     lib: Path,
     build: Callable[[], Sequence[ca.Function]],
     options: BuildOptions,
-    directory: Path,
     extra_sources: Sequence[str] = (),
 ) -> tuple[float, float]:
     """Generate C for ``build()``'s functions and compile it to ``lib`` (atomic rename);
@@ -308,9 +315,7 @@ def _generate_and_compile(
         tmp_lib = Path(tmp) / "lib.so"
         _compile(Path(tmp) / cname, tmp_lib, options, extra_sources)
         compile_s = time.perf_counter() - t1
-        staged = directory / f".{lib.name}.{os.getpid()}.tmp"
-        shutil.copyfile(tmp_lib, staged)
-        os.replace(staged, lib)
+        _install(tmp_lib, lib)
     return build_s, compile_s
 
 
@@ -348,7 +353,5 @@ def compile_c_library(name: str, source: str, options: BuildOptions) -> Path:
                 raise CompilationError(
                     f"compiling failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}"
                 )
-            staged = directory / f".{lib.name}.{os.getpid()}.tmp"
-            shutil.copyfile(src.with_suffix(".so"), staged)
-            os.replace(staged, lib)
+            _install(src.with_suffix(".so"), lib)
     return lib
