@@ -17,8 +17,10 @@ machine (slower, no compiler needed): what the fast tests use.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
+import platform
 import re
 import shutil
 import subprocess
@@ -111,10 +113,25 @@ def source_digest(files: Sequence[str | Path]) -> str:
     return h.hexdigest()
 
 
+@functools.cache
+def host_isa() -> str:
+    """The machine and its CPU feature flags: what ``-march=native`` compiles for. Part of
+    every cache key, so a cache directory shared by different CPUs (an NFS home) never hands
+    one of them code with instructions it lacks."""
+    flags = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                flags = line.split(":", 1)[1].strip()
+                break
+    return f"{platform.machine()} {flags}"
+
+
 def cache_key(parts: Sequence[str], options: BuildOptions) -> str:
     h = hashlib.sha256()
     for p in (
         *parts,
+        host_isa(),
         str(getattr(ca, "__version__", "unknown")),
         options.compiler,
         *options.flags,

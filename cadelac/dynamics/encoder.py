@@ -7,10 +7,12 @@ The window holds the samples *before* the current step k, exactly what the contr
 when it plans step k. The normalisation statistics are buffers: they are fitted on the
 training data once, saved with the weights and applied identically online.
 
-The LSTM is ``nn.LSTM`` (oneDNN on CPU, cuDNN on CUDA). An earlier hand-written BPTT (and a
-layer-wavefront variant of it) were measured against it side by side on the paper's sizes
-(batch 1024, 15 steps, 5 × 10 units, forward + backward, 2 threads): 33 ms each against
-29 ms for ``nn.LSTM`` (37–39 ms against 37 ms with 1 thread), so the stock one stays.
+The LSTM's parameters are an ``nn.LSTM`` (what checkpoints hold and what the online
+runtime and the CasADi export read). On the CPU, batches of at least ``FUSED_MIN_BATCH``
+run through the fused kernel of :mod:`cadelac.dynamics.lstm_kernel` instead, which computes
+the same top-layer output and the same gradients several times faster at these sizes (the
+sequences in SIMD lanes rather than per-step 10-unit matrix products); elsewhere (CUDA,
+small batches, a missing compiler) ``nn.LSTM`` runs.
 """
 
 from __future__ import annotations
@@ -18,7 +20,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from cadelac.dynamics.lstm_kernel import lstm_last_output
 from cadelac.errors import ConfigError
+
+#: Smallest batch for the fused CPU kernel: below it, per-call overhead and tile padding
+#: (16 sequences per tile) make ``nn.LSTM`` as fast, and online inference (batch 1) stays on it.
+FUSED_MIN_BATCH = 64
 
 
 class HistoryEncoder(nn.Module):
@@ -55,5 +62,7 @@ class HistoryEncoder(nn.Module):
     def forward(self, history: Tensor) -> Tensor:
         """Context z (B, nz) from raw, unnormalised histories (B, n_h, n_features)."""
         x = (history - self.input_mean) / self.input_std
-        out, _ = self.lstm(x)
-        return self.head(out[:, -1])
+        last = lstm_last_output(self.lstm, x) if x.shape[0] >= FUSED_MIN_BATCH else None
+        if last is None:
+            last = self.lstm(x)[0][:, -1]
+        return self.head(last)

@@ -1,0 +1,345 @@
+/* Fused stacked-LSTM forward and backward (BPTT) for the history encoder's training.
+ *
+ * One call runs every layer and every step of a batch of sequences and keeps only the top
+ * layer's last hidden state, which is all the encoder uses:
+ *
+ *   a = W [x_t; h_{t-1}] + b,  gates (PyTorch order) i, f, g, o
+ *   i = sig(a_i), f = sig(a_f), g = tanh(a_g), o = sig(a_o)
+ *   c_t = f c_{t-1} + i g,     h_t = o tanh(c_t)              (h_0 = c_0 = 0)
+ *
+ * Layout: the batch is cut into tiles of V sequences and a tile's sequences sit in the
+ * SIMD lanes (arrays [..][V]), so every multiply-add and every gate is a full vector
+ * operation even though the layers are only 10 units wide. Tiles are split across OpenMP
+ * threads in contiguous ranges; the weight gradient is summed per thread and lane, then reduced in a
+ * fixed order (deterministic for a given thread count).
+ *
+ * The sizes come in as macros (T, NI, NH, NL, V, REAL_DOUBLE) so that every loop bound is a
+ * compile-time constant. Weights: per layer l, [W_ih W_hh] row-major (4 NH x (in_l + NH))
+ * followed by b_ih + b_hh (4 NH); layers concatenated.
+ */
+#include <math.h>
+#include <omp.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if REAL_DOUBLE
+typedef double real;
+typedef int64_t ibits;
+#else
+typedef float real;
+typedef int32_t ibits;
+#endif
+/* One tile row: V = 64 / sizeof(real) lanes (a 512-bit vector; GCC splits it on AVX2).
+ * Only the element alignment is assumed, so any tensor pointer is fine. */
+typedef real vr __attribute__((vector_size(64), aligned(sizeof(real))));
+typedef ibits vi __attribute__((vector_size(64)));
+#define R(x) ((real)(x))
+_Static_assert(sizeof(vr) == V * sizeof(real), "V must be the lanes of a 64-byte vector");
+
+#define G (4 * NH)
+#define K0 (NI + NH)
+#define K1 (2 * NH)
+#define WSIZE0 (G * K0 + G)
+#define WSIZE1 (G * K1 + G)
+#define WOFF(l) ((l) == 0 ? 0 : WSIZE0 + ((l) - 1) * WSIZE1)
+#define WTOTAL (WSIZE0 + (NL - 1) * WSIZE1)
+#define GB (G % 8 == 0 ? 8 : 4) /* gate rows per register block (G = 4 NH) */
+#define KB 4                    /* columns per register block */
+/* per-tile cache, in rows of V: h and c [T][NL][NH], activated gates [T][NL][G] */
+#define HS_OFF(t, l) ((((t) * NL) + (l)) * NH)
+#define GS_OFF(t, l) ((((t) * NL) + (l)) * G)
+#define TILE_HC (T * NL * NH)
+#define TILE_G (T * NL * G)
+#define TILE_CACHE ((2 * TILE_HC + TILE_G) * V)
+#define INLINE static inline __attribute__((always_inline))
+#define MAX_THREADS 256
+
+static const vr zeros[K1];
+
+INLINE vr vsel(vi mask, vr a, vr b) { return (vr)((mask & (vi)a) | (~mask & (vi)b)); }
+
+/* exp by Cody-Waite range reduction and a Taylor polynomial, on whole vectors; relative
+ * error ~1e-16 (double) / ~1e-7 (float). NaN propagates (both clamps compare false). */
+INLINE vr vexp(vr x) {
+#if REAL_DOUBLE
+    const vr lo = (vr){} + R(-708.0), hi = (vr){} + R(709.0);
+    x = vsel(x < lo, lo, x);
+    x = vsel(x > hi, hi, x);
+    const vr n = (x * R(1.4426950408889634) + R(6755399441055744.0)) - R(6755399441055744.0);
+    vr r = x - n * R(6.93145751953125e-1);
+    r = r - n * R(1.42860682030941723212e-6);
+    vr p = (vr){} + R(1.0 / 6227020800.0);
+    p = p * r + R(1.0 / 479001600.0);
+    p = p * r + R(1.0 / 39916800.0);
+    p = p * r + R(1.0 / 3628800.0);
+    p = p * r + R(1.0 / 362880.0);
+    p = p * r + R(1.0 / 40320.0);
+    p = p * r + R(1.0 / 5040.0);
+    p = p * r + R(1.0 / 720.0);
+    p = p * r + R(1.0 / 120.0);
+    p = p * r + R(1.0 / 24.0);
+    p = p * r + R(1.0 / 6.0);
+    p = p * r + R(0.5);
+    p = p * r + R(1.0);
+    p = p * r + R(1.0);
+    const vi e = (__builtin_convertvector(n, vi) + 1023) << 52;
+#else
+    const vr lo = (vr){} + R(-87.0), hi = (vr){} + R(88.0);
+    x = vsel(x < lo, lo, x);
+    x = vsel(x > hi, hi, x);
+    const vr n = (x * R(1.44269504) + R(12582912.0)) - R(12582912.0);
+    vr r = x - n * R(0.693359375);
+    r = r + n * R(2.12194440e-4);
+    vr p = (vr){} + R(1.0 / 5040.0);
+    p = p * r + R(1.0 / 720.0);
+    p = p * r + R(1.0 / 120.0);
+    p = p * r + R(1.0 / 24.0);
+    p = p * r + R(1.0 / 6.0);
+    p = p * r + R(0.5);
+    p = p * r + R(1.0);
+    p = p * r + R(1.0);
+    const vi e = (__builtin_convertvector(n, vi) + 127) << 23;
+#endif
+    return p * (vr)e;
+}
+
+INLINE vr vsigmoid(vr x) { return R(1) / (R(1) + vexp(-x)); }
+
+/* tanh x = 1 - 2 / (1 + e^{2x}): absolute error ~1 ulp of 1, exact limits at +-inf. */
+INLINE vr vtanh(vr x) { return R(1) - R(2) / (R(1) + vexp(R(2) * x)); }
+
+/* a[G] = b + W[:, :kin] xin + W[:, kin:] hp    (W row stride kw = kin + NH) */
+INLINE void preact(const real *restrict wl, const int kin, const vr *restrict xin,
+                   const vr *restrict hp, vr *restrict a) {
+    const int kw = kin + NH;
+    const real *bl = wl + G * kw;
+    for (int g0 = 0; g0 < G; g0 += GB) {
+        vr acc[GB];
+        for (int gg = 0; gg < GB; ++gg) acc[gg] = (vr){} + bl[g0 + gg];
+        for (int k = 0; k < kin; ++k) {
+            const vr xv = xin[k];
+            for (int gg = 0; gg < GB; ++gg) acc[gg] += wl[(g0 + gg) * kw + k] * xv;
+        }
+        for (int k = 0; k < NH; ++k) {
+            const vr hv = hp[k];
+            for (int gg = 0; gg < GB; ++gg) acc[gg] += wl[(g0 + gg) * kw + kin + k] * hv;
+        }
+        for (int gg = 0; gg < GB; ++gg) a[g0 + gg] = acc[gg];
+    }
+}
+
+static void forward_tile(const real *restrict w, const vr *restrict xt, vr *restrict cache,
+                         vr *restrict hout) {
+    vr *hs = cache, *cs = cache + TILE_HC, *gs = cache + 2 * TILE_HC;
+    vr a[G];
+    for (int t = 0; t < T; ++t)
+        for (int l = 0; l < NL; ++l) {
+            const vr *hp = t > 0 ? hs + HS_OFF(t - 1, l) : zeros;
+            const vr *cp = t > 0 ? cs + HS_OFF(t - 1, l) : zeros;
+            if (l == 0)
+                preact(w, NI, xt + t * NI, hp, a);
+            else
+                preact(w + WOFF(l), NH, hs + HS_OFF(t, l - 1), hp, a);
+            vr *gl = gs + GS_OFF(t, l), *cl = cs + HS_OFF(t, l), *hl = hs + HS_OFF(t, l);
+            for (int k = 0; k < NH; ++k) {
+                const vr ig = vsigmoid(a[k]), fg = vsigmoid(a[NH + k]);
+                const vr gg = vtanh(a[2 * NH + k]), og = vsigmoid(a[3 * NH + k]);
+                const vr c = fg * cp[k] + ig * gg;
+                gl[k] = ig;
+                gl[NH + k] = fg;
+                gl[2 * NH + k] = gg;
+                gl[3 * NH + k] = og;
+                cl[k] = c;
+                hl[k] = og * vtanh(c);
+            }
+        }
+    for (int k = 0; k < NH; ++k) hout[k] = hs[HS_OFF(T - 1, NL - 1) + k];
+}
+
+/* out[k] = sum_g W[g][k0 + k] da[g] for k < ncols    (W row stride kw) */
+INLINE void transposed_product(const real *restrict wl, const int kw, const int k0,
+                               const int ncols, const vr *restrict da, vr *restrict out) {
+    int k = 0;
+    for (; k + 2 * KB <= ncols; k += 2 * KB) {
+        vr acc[2 * KB];
+        for (int kk = 0; kk < 2 * KB; ++kk) acc[kk] = (vr){};
+        for (int g = 0; g < G; ++g) {
+            const vr d = da[g];
+            for (int kk = 0; kk < 2 * KB; ++kk) acc[kk] += wl[g * kw + k0 + k + kk] * d;
+        }
+        for (int kk = 0; kk < 2 * KB; ++kk) out[k + kk] = acc[kk];
+    }
+    for (; k < ncols; ++k) {
+        vr acc = {};
+        for (int g = 0; g < G; ++g) acc += wl[g * kw + k0 + k] * da[g];
+        out[k] = acc;
+    }
+}
+
+/* acc[g][k0 + k] += sum_{t >= t0} da_t[g] x_t[k]: the weight gradient, kept per lane
+ * (reduced over lanes once, at the end); da_t = da + t da_step, x_t = x + (t - t0) x_step. */
+INLINE void outer_accumulate(const vr *restrict da, const int da_step, const vr *restrict x,
+                             const int x_step, const int t0, const int kw, const int k0,
+                             const int ncols, vr *restrict acc) {
+    for (int g0 = 0; g0 < G; g0 += 4) {
+        int k = 0;
+        for (; k + KB <= ncols; k += KB) {
+            vr s[4][KB];
+            for (int gg = 0; gg < 4; ++gg)
+                for (int kk = 0; kk < KB; ++kk) s[gg][kk] = (vr){};
+            for (int t = t0; t < T; ++t) {
+                const vr *dat = da + t * da_step + g0, *xt = x + (t - t0) * x_step + k;
+                for (int gg = 0; gg < 4; ++gg)
+                    for (int kk = 0; kk < KB; ++kk) s[gg][kk] += dat[gg] * xt[kk];
+            }
+            for (int gg = 0; gg < 4; ++gg)
+                for (int kk = 0; kk < KB; ++kk) acc[(g0 + gg) * kw + k0 + k + kk] += s[gg][kk];
+        }
+        for (; k < ncols; ++k) {
+            vr s[4] = {};
+            for (int t = t0; t < T; ++t) {
+                const vr *dat = da + t * da_step + g0, *xt = x + (t - t0) * x_step + k;
+                for (int gg = 0; gg < 4; ++gg) s[gg] += dat[gg] * xt[0];
+            }
+            for (int gg = 0; gg < 4; ++gg) acc[(g0 + gg) * kw + k0 + k] += s[gg];
+        }
+    }
+}
+
+static void backward_tile(const real *restrict w, const vr *restrict xt,
+                          const vr *restrict cache, const vr *restrict dhout,
+                          vr *restrict dwacc, vr *restrict dxt, vr *restrict dabuf) {
+    const vr *hs = cache, *cs = cache + TILE_HC, *gs = cache + 2 * TILE_HC;
+    vr dh_rec[NL][NH], dc_rec[NL][NH], dabove[NH];
+    for (int l = 0; l < NL; ++l)
+        for (int k = 0; k < NH; ++k) dh_rec[l][k] = dc_rec[l][k] = (vr){};
+    for (int t = T - 1; t >= 0; --t) {
+        for (int k = 0; k < NH; ++k) dabove[k] = t == T - 1 ? dhout[k] : (vr){};
+        for (int l = NL - 1; l >= 0; --l) {
+            const vr *gl = gs + GS_OFF(t, l), *cl = cs + HS_OFF(t, l);
+            const vr *cp = t > 0 ? cs + HS_OFF(t - 1, l) : zeros;
+            vr *da = dabuf + GS_OFF(t, l);
+            for (int k = 0; k < NH; ++k) {
+                const vr ig = gl[k], fg = gl[NH + k], gg = gl[2 * NH + k], og = gl[3 * NH + k];
+                const vr tc = vtanh(cl[k]);
+                const vr dh = dabove[k] + dh_rec[l][k];
+                const vr dc = dc_rec[l][k] + dh * og * (R(1) - tc * tc);
+                dc_rec[l][k] = dc * fg;
+                da[k] = dc * gg * ig * (R(1) - ig);
+                da[NH + k] = dc * cp[k] * fg * (R(1) - fg);
+                da[2 * NH + k] = dc * ig * (R(1) - gg * gg);
+                da[3 * NH + k] = dh * tc * og * (R(1) - og);
+            }
+            if (l == 0) {
+                transposed_product(w, K0, NI, NH, da, dh_rec[0]);
+                if (dxt) transposed_product(w, K0, 0, NI, da, dxt + t * NI);
+            } else {
+                const real *wl = w + WOFF(l);
+                transposed_product(wl, K1, NH, NH, da, dh_rec[l]);
+                transposed_product(wl, K1, 0, NH, da, dabove);
+            }
+        }
+    }
+    /* weight and bias gradients of this tile, per lane */
+    for (int l = 0; l < NL; ++l) {
+        const int kin = l == 0 ? NI : NH, kw = kin + NH;
+        vr *acc = dwacc + WOFF(l);
+        const vr *da = dabuf + GS_OFF(0, l);
+        if (l == 0)
+            outer_accumulate(da, NL * G, xt, NI, 0, K0, 0, NI, acc);
+        else
+            outer_accumulate(da, NL * G, hs + HS_OFF(0, l - 1), NL * NH, 0, K1, 0, NH, acc);
+        /* the recurrent input of step t >= 1 is h_{t-1} = hs(t - 1, l) */
+        outer_accumulate(da, NL * G, hs + HS_OFF(0, l), NL * NH, 1, kw, kin, NH, acc);
+        vr *bacc = acc + G * kw;
+        for (int t = 0; t < T; ++t)
+            for (int g = 0; g < G; ++g) bacc[g] += da[t * NL * G + g];
+    }
+}
+
+typedef struct {
+    int begin, end;
+    const real *w;
+    const vr *xt, *dhout;
+    vr *cache, *hout, *dxt;
+    vr *dwacc, *dabuf;
+} job;
+
+static void forward_job(const job *jb) {
+    for (int b = jb->begin; b < jb->end; ++b)
+        forward_tile(jb->w, jb->xt + (size_t)b * T * NI, jb->cache + (size_t)b * TILE_CACHE / V,
+                     jb->hout + (size_t)b * NH);
+}
+
+static void backward_job(const job *jb) {
+    for (int b = jb->begin; b < jb->end; ++b)
+        backward_tile(jb->w, jb->xt + (size_t)b * T * NI, jb->cache + (size_t)b * TILE_CACHE / V,
+                      jb->dhout + (size_t)b * NH, jb->dwacc,
+                      jb->dxt ? jb->dxt + (size_t)b * T * NI : NULL, jb->dabuf);
+}
+
+/* Runs fn over [0, ntiles) in nthreads contiguous parts on OpenMP threads. Linked against
+ * the process's libgomp (PyTorch's own), so these are torch's intra-op workers, not a second
+ * pool fighting it for the cores. The partition depends only on nthreads, and every part
+ * runs even if OpenMP grants fewer threads: the result is the same either way. */
+static void run_jobs(void (*fn)(const job *), job *jobs, int ntiles, int nthreads) {
+    for (int i = 0; i < nthreads; ++i) {
+        jobs[i].begin = (int)((long)ntiles * i / nthreads);
+        jobs[i].end = (int)((long)ntiles * (i + 1) / nthreads);
+    }
+    if (nthreads == 1) {
+        fn(&jobs[0]);
+        return;
+    }
+#pragma omp parallel num_threads(nthreads)
+    {
+        const int nt = omp_get_num_threads();
+        for (int i = omp_get_thread_num(); i < nthreads; i += nt) fn(&jobs[i]);
+    }
+}
+
+static int clamp_threads(int nthreads, int ntiles) {
+    if (nthreads > ntiles) nthreads = ntiles;
+    if (nthreads > MAX_THREADS) nthreads = MAX_THREADS;
+    return nthreads < 1 ? 1 : nthreads;
+}
+
+int lstm_sizes(int *out) {
+    out[0] = T, out[1] = NI, out[2] = NH, out[3] = NL, out[4] = V;
+    out[5] = WTOTAL, out[6] = TILE_CACHE, out[7] = (int)sizeof(real);
+    return 0;
+}
+
+/* xt [ntiles][T][NI][V] -> hout [ntiles][NH][V]; cache [ntiles][TILE_CACHE] for backward. */
+int lstm_forward(int ntiles, const real *w, const real *xt, real *cache, real *hout,
+                 int nthreads) {
+    nthreads = clamp_threads(nthreads, ntiles);
+    job jobs[MAX_THREADS];
+    for (int i = 0; i < nthreads; ++i)
+        jobs[i] = (job){0, 0, w, (const vr *)xt, NULL, (vr *)cache, (vr *)hout, NULL, NULL, NULL};
+    run_jobs(forward_job, jobs, ntiles, nthreads);
+    return 0;
+}
+
+/* dhout [ntiles][NH][V] -> dw [WTOTAL] (overwritten), dxt [ntiles][T][NI][V] (or NULL). */
+int lstm_backward(int ntiles, const real *w, const real *xt, const real *cache,
+                  const real *dhout, real *dw, real *dxt, int nthreads) {
+    nthreads = clamp_threads(nthreads, ntiles);
+    const size_t per_thread = (size_t)WTOTAL + TILE_G; /* rows: weight accumulators, da */
+    vr *scratch = calloc((size_t)nthreads * per_thread, sizeof(vr));
+    if (!scratch) return -1;
+    job jobs[MAX_THREADS];
+    for (int i = 0; i < nthreads; ++i)
+        jobs[i] = (job){0,        0,    w, (const vr *)xt, (const vr *)dhout, (vr *)cache, NULL,
+                        (vr *)dxt, scratch + i * per_thread, scratch + i * per_thread + WTOTAL};
+    run_jobs(backward_job, jobs, ntiles, nthreads);
+    for (int n = 0; n < WTOTAL; ++n) {
+        real s = 0;
+        for (int i = 0; i < nthreads; ++i)
+            for (int j = 0; j < V; ++j) s += jobs[i].dwacc[n][j];
+        dw[n] = s;
+    }
+    free(scratch);
+    return 0;
+}
