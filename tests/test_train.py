@@ -25,7 +25,7 @@ from cadelac.errors import ConfigError, DatasetError, RunDirError
 from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
 from cadelac.robot import NominalModel, Payload
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
-from cadelac.training import loop as loop_module
+from cadelac.training import objective as objective_module
 from cadelac.training.data import WindowBatch, load_training_data
 from cadelac.training.noise import NoiseAugmenter
 
@@ -271,15 +271,15 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
     dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = {"n": 0}
-    real = loop_module.normalised_loss
+    real = objective_module.objective
     batches = math.ceil(6 * (T - 5) / 64)
 
-    def poisoned(pred: torch.Tensor, target: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    def poisoned(*args: Any) -> torch.Tensor:
         calls["n"] += 1
-        loss = real(pred, target, scale)
+        loss = real(*args)
         return loss * float("nan") if calls["n"] > batches else loss
 
-    monkeypatch.setattr(loop_module, "normalised_loss", poisoned)
+    monkeypatch.setattr(objective_module, "objective", poisoned)
     with pytest.raises(TrainingDivergedError, match="epoch 2"):
         train(dataset, tmp_path / "run", _cfg(epochs=3))
     state = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)

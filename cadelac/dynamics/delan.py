@@ -157,9 +157,17 @@ class ResidualDeLaN(nn.Module):
             q, qd, qdd: (B, nq) [rad], [rad/s], [rad/s²].
             z: context (B, nz).
         """
+        return self.inverse_dynamics_and_inertia(q, qd, qdd, z)[0]
+
+    def inverse_dynamics_and_inertia(
+        self, q: Tensor, qd: Tensor, qdd: Tensor, z: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``tau_res`` (B, nq) [N·m] and ``H~`` (B, nq, nq) [kg·m²] from one evaluation of the
+        inertia network (what the training loss and its inertia priors need)."""
         L, dentries = self._factor(q, z)
-        Hqdd = (L @ (L.transpose(-1, -2) @ qdd.unsqueeze(-1))).squeeze(-1)
-        return Hqdd + self._coriolis(L, dentries, qd) + self.gravity(q, z)
+        H = L @ L.transpose(-1, -2)
+        tau = (H @ qdd.unsqueeze(-1)).squeeze(-1)
+        return tau + self._coriolis(L, dentries, qd) + self.gravity(q, z), H
 
     # --- analysis helpers (tests, diagnostics; not used in training) -------------------------
     def mass_matrix_jacobian(self, q: Tensor, z: Tensor) -> Tensor:

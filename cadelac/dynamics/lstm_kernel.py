@@ -8,8 +8,9 @@ The encoder needs only the top layer's last hidden state,
 and its layers are tiny (10 units), so a general LSTM spends its time in per-step dispatch
 and in matrix products far too small for BLAS. ``lstm_kernel.c`` puts V sequences of the
 batch in the SIMD lanes instead (V = 16 floats or 8 doubles) and runs every layer and step
-of a tile in registers and L1, on torch's own OpenMP threads over the tiles. Compiled once per size, dtype and
-CPU into the cache directory (like the MPC's libraries), loaded with ctypes.
+of a tile in registers and L1, on torch's own OpenMP threads over the tiles. Compiled once
+per size, dtype and CPU into the cache directory (like the MPC's libraries), loaded with
+ctypes.
 
 It is a drop-in for ``nn.LSTM`` in training: it reads the module's own parameters (the
 checkpoint format does not change) and returns their gradients through autograd. Measured
@@ -97,7 +98,8 @@ class FusedLSTMKernel:
         return like.new_empty(need)
 
     def release_cache(self, cache: Tensor) -> None:
-        """Give a buffer back once nothing will read it again (at most two are kept)."""
+        """Give a buffer back once nothing will read it again (at most two are kept: a
+        training step's graph and the next step's, built before the first is dropped)."""
         base = cache._base if cache._base is not None else cache
         with self._pool_lock:
             self._pool.append(base)
@@ -156,29 +158,37 @@ def kernel_for(shape: LSTMShape) -> FusedLSTMKernel:
     return FusedLSTMKernel(shape)
 
 
+class _Lease:
+    """Holds a pooled cache buffer for as long as the autograd graph that needs it lives
+    (it is an attribute of the graph node), then gives it back to the kernel's pool."""
+
+    def __init__(self, kernel: FusedLSTMKernel, buffer: Tensor) -> None:
+        self.kernel, self.buffer = kernel, buffer
+
+    def __del__(self) -> None:
+        self.kernel.release_cache(self.buffer)
+
+
 class _FusedLSTMLast(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, x: Tensor, w: Tensor, kernel: FusedLSTMKernel) -> Tensor:
         threads = torch.get_num_threads()
         xt = kernel.to_tiles(x.contiguous())
         hout, cache = kernel.forward(xt, w.contiguous(), threads)
-        ctx.kernel, ctx.xt, ctx.cache, ctx.batch, ctx.threads = kernel, xt, cache, x.shape[0], threads
+        ctx.kernel, ctx.xt, ctx.lease = kernel, xt, _Lease(kernel, cache)
+        ctx.batch, ctx.threads = x.shape[0], threads
         ctx.save_for_backward(w)
         return kernel.from_tiles(hout, x.shape[0])
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, dh: Tensor) -> tuple[Tensor | None, Tensor, None]:
-        if ctx.cache is None:
-            raise RuntimeError("the fused LSTM's graph was already backpropagated through")
         (w,) = ctx.saved_tensors
         kernel: FusedLSTMKernel = ctx.kernel
         dhout = kernel.to_tiles(dh)  # (B / V, NH, V)
         dw, dxt = kernel.backward(
-            ctx.xt, w.contiguous(), ctx.cache, dhout, ctx.needs_input_grad[0], ctx.threads
+            ctx.xt, w.contiguous(), ctx.lease.buffer, dhout, ctx.needs_input_grad[0], ctx.threads
         )
-        kernel.release_cache(ctx.cache)
-        ctx.cache = None
         dx = kernel.from_tiles(dxt, ctx.batch) if dxt is not None else None
         return dx, dw, None
 

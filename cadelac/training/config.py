@@ -13,6 +13,7 @@ from typing import Any
 
 from cadelac.dynamics.model import ModelConfig
 from cadelac.errors import ConfigError
+from cadelac.training.objective import COMPILE_MODES
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,10 @@ class TrainConfig:
             and diverges on joints 1/3 (measured on the demo's chirp episodes). With it (and
             the quick preset on 31 envs × 5 trajectories) no closed-loop episode of the
             demo's scenarios diverged, against 2 of 6 without (issue #5 notes). 0 disables.
+        compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
+            ``"auto"`` (on for runs of at least
+            :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
+            the ~45 s of compilation pays for itself).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -98,6 +103,7 @@ class TrainConfig:
     max_train_windows: int = 0
     inertia_penalty: float = 1e-3
     self_motion_penalty: float = 1.0
+    compile: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "threads", "val_batch_size"):
@@ -111,6 +117,8 @@ class TrainConfig:
             raise ConfigError(f"inertia_penalty must be >= 0, got {self.inertia_penalty}")
         if not float(self.self_motion_penalty) >= 0.0:
             raise ConfigError(f"self_motion_penalty must be >= 0, got {self.self_motion_penalty}")
+        if self.compile not in COMPILE_MODES:
+            raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
         if int(self.max_train_windows) < 0:
             raise ConfigError(f"max_train_windows must be >= 0, got {self.max_train_windows}")
         self.noise.check_joints(self.model.nq)

@@ -43,11 +43,12 @@ from cadelac.io.rundir import RunDir, diff_configs
 from cadelac.training.config import TrainConfig
 from cadelac.training.data import TrainingData, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
+from cadelac.training.objective import Objective, should_compile
 
 RESULTS_FILE = "train_results.json"
 LOSS_CURVE_FILE = "loss_curve.png"
 # Config keys that may change when a run is resumed (extending the schedule, other hardware).
-RESUMABLE_KEYS = frozenset({"epochs", "device", "threads", "val_batch_size"})
+RESUMABLE_KEYS = frozenset({"epochs", "device", "threads", "val_batch_size", "compile"})
 
 
 class TrainingDivergedError(CadelacError):
@@ -270,7 +271,8 @@ def train(
     )
     train_set, val_set = train_set.to(device), data.val.to(device)
     model.to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    # foreach: one fused update over all 33 parameter tensors (measured ~0.3 ms/step faster).
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
     partial = (0.0, 0)
@@ -285,6 +287,8 @@ def train(
     n, B = len(train_set), config.batch_size
     n_batches = math.ceil(n / B)
     noise_gen = torch.Generator(device=device)
+    full_steps = (config.epochs - start_epoch) * (n // B) - start_batch
+    loss_fn = Objective(should_compile(config.compile, device, full_steps), B)
     if callbacks:
         callbacks.on_start(config.epochs, start_epoch, n_batches)
     rates: list[float] = []
@@ -303,21 +307,21 @@ def train(
                 batch = augment(train_set.batch(rows_all[b * B : (b + 1) * B]), noise_gen)
                 opt.zero_grad(set_to_none=True)
                 z = model.encode(batch.history)
-                pred = model.delan(batch.q, batch.qd, batch.qdd, z)
-                loss = normalised_loss(pred, batch.tau_res, model.tau_res_scale)
-                if config.inertia_penalty > 0.0 or self_motion is not None:
-                    H_res = model.delan.mass_matrix(batch.q, z)
-                if config.inertia_penalty > 0.0:
-                    H_diag = torch.diagonal(H_res, dim1=-2, dim2=-1)
-                    loss = loss + config.inertia_penalty * torch.mean(
-                        torch.sum(torch.square(H_diag / inertia_scale), dim=-1)
-                    )
-                if self_motion is not None:
-                    rows = rows_all[b * B : (b + 1) * B]
-                    n_dir = self_motion[0].index_select(0, rows)  # (B, nq)
-                    h_n = self_motion[1].index_select(0, rows)  # (B,)
-                    along = torch.einsum("bi,bij,bj->b", n_dir, H_res, n_dir)
-                    loss = loss + config.self_motion_penalty * torch.mean(torch.square(along / h_n))
+                rows = rows_all[b * B : (b + 1) * B]
+                loss = loss_fn(
+                    model.delan,
+                    batch.q,
+                    batch.qd,
+                    batch.qdd,
+                    z,
+                    batch.tau_res,
+                    model.tau_res_scale,
+                    inertia_scale,
+                    config.inertia_penalty,
+                    None if self_motion is None else self_motion[0].index_select(0, rows),
+                    None if self_motion is None else self_motion[1].index_select(0, rows),
+                    config.self_motion_penalty,
+                )
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     last_path = rd.checkpoint_dir / "last.pt"

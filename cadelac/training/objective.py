@@ -1,0 +1,106 @@
+"""The training objective: residual-torque fit plus the two inertia priors, in one pass.
+
+    loss = mean_{b,j} ((tau~_bj - tau_res_bj) / s_j)²                      fit
+         + λ mean_b sum_i (H~_ii / h_i)²                                    inertia prior
+         + μ mean_b (n_bᵀ H~ n_b / h_n,b)²                                  self-motion prior
+
+``tau~`` and ``H~`` come from one evaluation of the inertia network (the factor L and its
+q-Jacobian are shared). Everything after the encoder is a fixed graph of small tensors, which
+is what ``torch.compile`` fuses well: on this project's 2-core CPU it runs the DeLaN's forward
+and backward about twice as fast as eager mode (``bench/bench_train.py``). Compiling costs
+tens of seconds once per process, so :func:`should_compile` only turns it on for runs long
+enough to win it back; batches of another size (an epoch's last) run eagerly, so the
+compiled graph is never rebuilt for them.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from cadelac.dynamics.delan import ResidualDeLaN
+
+#: Full-size steps from which ``compile="auto"`` compiles: about 45 s of compilation against
+#: about 7 ms saved per step of the paper's batch (both measured on this 2-core CPU).
+AUTO_COMPILE_MIN_STEPS = 10_000
+COMPILE_MODES = ("auto", "on", "off")
+
+
+def objective(
+    delan: ResidualDeLaN,
+    q: Tensor,
+    qd: Tensor,
+    qdd: Tensor,
+    z: Tensor,
+    tau_res: Tensor,
+    scale: Tensor,
+    inertia_scale: Tensor | None,
+    inertia_penalty: float,
+    n_dir: Tensor | None,
+    h_n: Tensor | None,
+    self_motion_penalty: float,
+) -> Tensor:
+    """The scalar training loss (see the module docstring) of one batch.
+
+    Args:
+        q, qd, qdd: (B, nq) [rad], [rad/s], [rad/s²]; z: context (B, nz).
+        tau_res: measured residual torque (B, nq) [N·m]; scale: its per-joint scale s (nq,).
+        inertia_scale: nominal inertia diagonal h (nq,) [kg·m²], or None (no inertia prior).
+        n_dir, h_n: self-motion direction (B, nq) and nominal inertia along it (B,)
+            [kg·m²], or None (no self-motion prior).
+    """
+    tau, H = delan.inverse_dynamics_and_inertia(q, qd, qdd, z)
+    loss = ((tau - tau_res) / scale).square().mean()
+    if inertia_scale is not None and inertia_penalty > 0.0:
+        H_diag = torch.diagonal(H, dim1=-2, dim2=-1)
+        loss = loss + inertia_penalty * (H_diag / inertia_scale).square().sum(-1).mean()
+    if n_dir is not None and h_n is not None and self_motion_penalty > 0.0:
+        along = torch.einsum("bi,bij,bj->b", n_dir, H, n_dir)
+        loss = loss + self_motion_penalty * (along / h_n).square().mean()
+    return loss
+
+
+def should_compile(mode: str, device: torch.device, full_steps: int) -> bool:
+    """Whether to compile the objective: ``on``/``off`` as said; ``auto`` when the run has
+    at least :data:`AUTO_COMPILE_MIN_STEPS` full-size steps left (CPU or CUDA)."""
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"compile must be one of {COMPILE_MODES}, got {mode!r}")
+    if mode == "auto":
+        return device.type in ("cpu", "cuda") and full_steps >= AUTO_COMPILE_MIN_STEPS
+    return mode == "on"
+
+
+class Objective:
+    """:func:`objective`, compiled for batches of ``batch_size`` rows when ``compile``.
+
+    A compiler failure (no C++ compiler, an unsupported backend) warns once and falls back
+    to eager mode: the loss is the same, only slower.
+    """
+
+    def __init__(self, compile: bool, batch_size: int) -> None:
+        self.batch_size = batch_size
+        self._compiled: Callable[..., Tensor] | None = None
+        if compile:
+            self._compiled = torch.compile(objective, dynamic=False)
+
+    @property
+    def compiled(self) -> bool:
+        return self._compiled is not None
+
+    def __call__(self, delan: ResidualDeLaN, q: Tensor, *args: Any) -> Tensor:
+        if self._compiled is not None and q.shape[0] == self.batch_size:
+            try:
+                return self._compiled(delan, q, *args)
+            except Exception as err:  # any backend failure: run eagerly
+                self._compiled = None
+                warnings.warn(
+                    f"torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0]}); "
+                    "training continues in eager mode",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        return objective(delan, q, *args)
