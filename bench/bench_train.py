@@ -81,7 +81,7 @@ def main() -> None:
     device = torch.device(args.device)
     torch.manual_seed(0)
     model = ContextualDeLaN(ModelConfig()).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=5e-4, foreach=True)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=True)
     B, nq = args.batch, 7
     history = torch.randn(B, 15, 3 * nq, device=device)
     q, qd, qdd, target = (torch.randn(B, nq, device=device) for _ in range(4))

@@ -26,7 +26,7 @@ from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, Ep
 from cadelac.robot import NominalModel, Payload
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
-from cadelac.training.data import WindowBatch, load_training_data
+from cadelac.training.data import WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
 
 TINY: dict[str, Any] = {
@@ -134,10 +134,13 @@ def test_dataset_that_does_not_fit_the_model_is_refused(dataset: Path, tmp_path:
 def test_noise_has_the_configured_variances_where_documented() -> None:
     cfg = NoiseConfig()
     aug = NoiseAugmenter(cfg, torch.device("cpu"), torch.float64)
-    B = 20000
-    zero = torch.zeros(B, 7, dtype=torch.float64)
-    clean = WindowBatch(torch.zeros(B, 3, 21, dtype=torch.float64), zero, zero, zero, zero)
-    noisy = aug(clean, torch.Generator().manual_seed(0))
+    N, n_h = 20000, 3
+    features = torch.zeros(N, 21, dtype=torch.float64)
+    windows = WindowSet(features, torch.zeros(N, 7, dtype=torch.float64), torch.arange(n_h, N), n_h)
+    measured = aug.noisy_features(features, torch.Generator().manual_seed(0))
+    rows = torch.arange(n_h, N)
+    noisy = aug(windows.batch(rows, measured), torch.Generator().manual_seed(1))
+    clean = windows.batch(rows)
     assert torch.equal(noisy.q, clean.q)
     for got, var in (
         (noisy.qd, cfg.var_qd),
@@ -148,8 +151,15 @@ def test_noise_has_the_configured_variances_where_documented() -> None:
     ):
         np.testing.assert_allclose(got.var(0).numpy(), var, rtol=0.05)
     assert torch.equal(noisy.history[:, :, :7], clean.history[:, :, :7])
+    # measurement noise belongs to the sample: overlapping windows see the same values, and
+    # the DeLaN's qd is the one the next window's history holds
+    torch.testing.assert_close(noisy.history[1:, :-1], noisy.history[:-1, 1:], rtol=0, atol=0)
+    torch.testing.assert_close(noisy.qd[:-1], noisy.history[1:, -1, 7:14], rtol=0, atol=0)
+    # the target's noise is per window, independent of the history's residual torque
+    assert not torch.equal(noisy.tau_res[:-1], noisy.history[1:, -1, 14:])
     off = NoiseAugmenter(NoiseConfig(enabled=False), torch.device("cpu"), torch.float64)
     assert off(clean, torch.Generator()) is clean
+    assert off.noisy_features(features, torch.Generator()) is features
 
 
 def test_config_layers_and_validation() -> None:

@@ -46,12 +46,12 @@ _Static_assert(sizeof(vr) == V * sizeof(real), "V must be the lanes of a 64-byte
 #define WTOTAL (WSIZE0 + (NL - 1) * WSIZE1)
 #define GB (G % 8 == 0 ? 8 : 4) /* gate rows per register block (G = 4 NH) */
 #define KB 4                    /* columns per register block */
-/* per-tile cache, in rows of V: h and c [T][NL][NH], activated gates [T][NL][G] */
+/* per-tile cache, in rows of V: h, c and tanh c [T][NL][NH], activated gates [T][NL][G] */
 #define HS_OFF(t, l) ((((t) * NL) + (l)) * NH)
 #define GS_OFF(t, l) ((((t) * NL) + (l)) * G)
 #define TILE_HC (T * NL * NH)
 #define TILE_G (T * NL * G)
-#define TILE_CACHE ((2 * TILE_HC + TILE_G) * V)
+#define TILE_CACHE ((3 * TILE_HC + TILE_G) * V)
 #define INLINE static inline __attribute__((always_inline))
 #define MAX_THREADS 256
 
@@ -59,11 +59,12 @@ static const vr zeros[K1];
 
 INLINE vr vsel(vi mask, vr a, vr b) { return (vr)((mask & (vi)a) | (~mask & (vi)b)); }
 
-/* exp by Cody-Waite range reduction and a Taylor polynomial, on whole vectors; relative
- * error ~1e-16 (double) / ~1e-7 (float). NaN propagates (both clamps compare false). */
-INLINE vr vexp(vr x) {
+/* exp by Cody-Waite range reduction and a Taylor polynomial, on whole vectors, of x clamped
+ * to [lo, hi]; relative error ~1e-16 (double) / ~1e-7 (float). NaN propagates (both clamps
+ * compare false). */
+INLINE vr vexp_clamped(vr x, const real lo_, const real hi_) {
+    const vr lo = (vr){} + lo_, hi = (vr){} + hi_;
 #if REAL_DOUBLE
-    const vr lo = (vr){} + R(-708.0), hi = (vr){} + R(709.0);
     x = vsel(x < lo, lo, x);
     x = vsel(x > hi, hi, x);
     const vr n = (x * R(1.4426950408889634) + R(6755399441055744.0)) - R(6755399441055744.0);
@@ -85,7 +86,6 @@ INLINE vr vexp(vr x) {
     p = p * r + R(1.0);
     const vi e = (__builtin_convertvector(n, vi) + 1023) << 52;
 #else
-    const vr lo = (vr){} + R(-87.0), hi = (vr){} + R(88.0);
     x = vsel(x < lo, lo, x);
     x = vsel(x > hi, hi, x);
     const vr n = (x * R(1.44269504) + R(12582912.0)) - R(12582912.0);
@@ -104,7 +104,30 @@ INLINE vr vexp(vr x) {
     return p * (vr)e;
 }
 
+#if REAL_DOUBLE
+INLINE vr vexp(vr x) { return vexp_clamped(x, R(-708.0), R(709.0)); }
+#else
+INLINE vr vexp(vr x) { return vexp_clamped(x, R(-87.0), R(88.0)); }
+#endif
+
 INLINE vr vsigmoid(vr x) { return R(1) / (R(1) + vexp(-x)); }
+
+/* Two sigmoids for one division (divisions are the slowest vector op here):
+ * 1 / (1 + e^-a) = (1 + e^-b) / ((1 + e^-a)(1 + e^-b)). In float the exponents are clamped
+ * to +-40 so that the product cannot overflow; that moves sigmoid(x) for |x| > 40 by less
+ * than 5e-18. Double keeps one exact division each. */
+INLINE void vsigmoid2(vr a, vr b, vr *sa, vr *sb) {
+#if REAL_DOUBLE
+    *sa = vsigmoid(a);
+    *sb = vsigmoid(b);
+#else
+    const vr da = R(1) + vexp_clamped(-a, R(-40.0), R(40.0));
+    const vr db = R(1) + vexp_clamped(-b, R(-40.0), R(40.0));
+    const vr r = R(1) / (da * db);
+    *sa = db * r;
+    *sb = da * r;
+#endif
+}
 
 /* tanh x = 1 - 2 / (1 + e^{2x}): absolute error ~1 ulp of 1, exact limits at +-inf. */
 INLINE vr vtanh(vr x) { return R(1) - R(2) / (R(1) + vexp(R(2) * x)); }
@@ -131,7 +154,7 @@ INLINE void preact(const real *restrict wl, const int kin, const vr *restrict xi
 
 static void forward_tile(const real *restrict w, const vr *restrict xt, vr *restrict cache,
                          vr *restrict hout) {
-    vr *hs = cache, *cs = cache + TILE_HC, *gs = cache + 2 * TILE_HC;
+    vr *hs = cache, *cs = cache + TILE_HC, *ts = cache + 2 * TILE_HC, *gs = cache + 3 * TILE_HC;
     vr a[G];
     for (int t = 0; t < T; ++t)
         for (int l = 0; l < NL; ++l) {
@@ -142,16 +165,21 @@ static void forward_tile(const real *restrict w, const vr *restrict xt, vr *rest
             else
                 preact(w + WOFF(l), NH, hs + HS_OFF(t, l - 1), hp, a);
             vr *gl = gs + GS_OFF(t, l), *cl = cs + HS_OFF(t, l), *hl = hs + HS_OFF(t, l);
+            vr *tl = ts + HS_OFF(t, l);
             for (int k = 0; k < NH; ++k) {
-                const vr ig = vsigmoid(a[k]), fg = vsigmoid(a[NH + k]);
-                const vr gg = vtanh(a[2 * NH + k]), og = vsigmoid(a[3 * NH + k]);
+                vr ig, fg, sg, og;
+                vsigmoid2(a[k], a[NH + k], &ig, &fg);
+                vsigmoid2(R(2) * a[2 * NH + k], a[3 * NH + k], &sg, &og);
+                const vr gg = R(2) * sg - R(1); /* tanh x = 2 sigmoid(2x) - 1 */
                 const vr c = fg * cp[k] + ig * gg;
+                const vr tc = vtanh(c);
                 gl[k] = ig;
                 gl[NH + k] = fg;
                 gl[2 * NH + k] = gg;
                 gl[3 * NH + k] = og;
                 cl[k] = c;
-                hl[k] = og * vtanh(c);
+                tl[k] = tc;
+                hl[k] = og * tc;
             }
         }
     for (int k = 0; k < NH; ++k) hout[k] = hs[HS_OFF(T - 1, NL - 1) + k];
@@ -210,19 +238,20 @@ INLINE void outer_accumulate(const vr *restrict da, const int da_step, const vr 
 static void backward_tile(const real *restrict w, const vr *restrict xt,
                           const vr *restrict cache, const vr *restrict dhout,
                           vr *restrict dwacc, vr *restrict dxt, vr *restrict dabuf) {
-    const vr *hs = cache, *cs = cache + TILE_HC, *gs = cache + 2 * TILE_HC;
+    const vr *hs = cache, *cs = cache + TILE_HC, *ts = cache + 2 * TILE_HC;
+    const vr *gs = cache + 3 * TILE_HC;
     vr dh_rec[NL][NH], dc_rec[NL][NH], dabove[NH];
     for (int l = 0; l < NL; ++l)
         for (int k = 0; k < NH; ++k) dh_rec[l][k] = dc_rec[l][k] = (vr){};
     for (int t = T - 1; t >= 0; --t) {
         for (int k = 0; k < NH; ++k) dabove[k] = t == T - 1 ? dhout[k] : (vr){};
         for (int l = NL - 1; l >= 0; --l) {
-            const vr *gl = gs + GS_OFF(t, l), *cl = cs + HS_OFF(t, l);
+            const vr *gl = gs + GS_OFF(t, l), *tl = ts + HS_OFF(t, l);
             const vr *cp = t > 0 ? cs + HS_OFF(t - 1, l) : zeros;
             vr *da = dabuf + GS_OFF(t, l);
             for (int k = 0; k < NH; ++k) {
                 const vr ig = gl[k], fg = gl[NH + k], gg = gl[2 * NH + k], og = gl[3 * NH + k];
-                const vr tc = vtanh(cl[k]);
+                const vr tc = tl[k];
                 const vr dh = dabove[k] + dh_rec[l][k];
                 const vr dc = dc_rec[l][k] + dh * og * (R(1) - tc * tc);
                 dc_rec[l][k] = dc * fg;

@@ -61,20 +61,27 @@ class WindowSet:
         """The first ``n`` windows (deterministic)."""
         return WindowSet(self.features, self.qdd, self.targets[:n], self.n_history)
 
-    def batch(self, rows: Tensor) -> WindowBatch:
-        """Gather the windows whose *target rows* are ``rows`` (B,)."""
+    def batch(self, rows: Tensor, measured: Tensor | None = None) -> WindowBatch:
+        """Gather the windows whose *target rows* are ``rows`` (B,).
+
+        Args:
+            measured: rows ``[q, qd, tau_res]`` to take the history and the DeLaN's q, qd
+                from (a noisy copy of ``features``, :meth:`NoiseAugmenter.noisy_features`);
+                default ``features``. The target always comes from ``features``.
+        """
         nq = self.nq
+        table = self.features if measured is None else measured
         hist_rows = rows.unsqueeze(1) + self._offsets  # (B, n_h)
-        history = self.features.index_select(0, hist_rows.reshape(-1)).view(
+        history = table.index_select(0, hist_rows.reshape(-1)).view(
             rows.numel(), self.n_history, 3 * nq
         )
-        now = self.features.index_select(0, rows)
+        now = table.index_select(0, rows)
         return WindowBatch(
             history,
             now[:, :nq],
             now[:, nq : 2 * nq],
             self.qdd.index_select(0, rows),
-            now[:, 2 * nq :],
+            self.features[:, 2 * nq :].index_select(0, rows),
         )
 
     def history_statistics(self) -> tuple[Tensor, Tensor]:
