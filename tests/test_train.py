@@ -20,7 +20,7 @@ import torch
 import yaml
 from typer.testing import CliRunner
 
-from cadelac.dynamics import export_residual, load_model
+from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual, load_model
 from cadelac.errors import ConfigError, DatasetError, RunDirError
 from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
 from cadelac.robot import NominalModel, Payload
@@ -349,3 +349,74 @@ def test_self_motion_prior_removes_inertia_along_the_self_motion(
     assert runs[1.0].best_val_loss < 2.0 * runs[0.0].best_val_loss
     with pytest.raises(ConfigError, match="self_motion_penalty"):
         _cfg(self_motion_penalty=-1.0)
+
+
+# --------------------------------------------------------------------------- objective
+
+
+def _objective_inputs(B: int = 64) -> tuple[Any, ...]:
+    torch.manual_seed(0)
+    model = ContextualDeLaN(ModelConfig(hidden=(8, 6), lstm_hidden=4, lstm_layers=1))
+    g = torch.Generator().manual_seed(1)
+    q, qd, qdd, tau = (torch.randn(B, 7, generator=g) for _ in range(4))
+    z = torch.randn(B, 10, generator=g)
+    n_dir = torch.nn.functional.normalize(torch.randn(B, 7, generator=g), dim=-1)
+    h_n = torch.rand(B, generator=g) + 0.05
+    scale, inertia = torch.rand(7, generator=g) + 0.5, torch.rand(7, generator=g) + 0.1
+    return model.delan, q, qd, qdd, z, tau, scale, inertia, 1e-3, n_dir, h_n, 1.0
+
+
+def test_objective_is_the_fit_plus_both_priors() -> None:
+    delan, q, qd, qdd, z, tau, scale, inertia, lam, n_dir, h_n, mu = _objective_inputs()
+    H = delan.mass_matrix(q, z)
+    fit = (((delan(q, qd, qdd, z) - tau) / scale) ** 2).mean()
+    prior_diag = ((torch.diagonal(H, dim1=1, dim2=2) / inertia) ** 2).sum(-1).mean()
+    along = torch.einsum("bi,bij,bj->b", n_dir, H, n_dir)
+    want = fit + lam * prior_diag + mu * ((along / h_n) ** 2).mean()
+    got = objective_module.objective(delan, q, qd, qdd, z, tau, scale, inertia, lam, n_dir, h_n, mu)
+    torch.testing.assert_close(got, want)
+    bare = objective_module.objective(delan, q, qd, qdd, z, tau, scale, None, 0.0, None, None, 0.0)
+    torch.testing.assert_close(bare, fit)
+
+
+def test_compile_is_on_only_where_it_pays_and_a_failing_compiler_falls_back(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    should = objective_module.should_compile
+    cpu = torch.device("cpu")
+    assert not should("auto", cpu, objective_module.AUTO_COMPILE_MIN_STEPS - 1)
+    assert should("auto", cpu, objective_module.AUTO_COMPILE_MIN_STEPS)
+    assert should("on", cpu, 1) and not should("off", cpu, 10**9)
+    with pytest.raises(ConfigError, match="compile"):
+        resolve_config("smoke", {"compile": "yes"})
+
+    def broken(*args: Any, **kwargs: Any) -> Any:
+        def fails(*a: Any) -> torch.Tensor:
+            raise RuntimeError("no C++ compiler")
+
+        return fails
+
+    monkeypatch.setattr(torch, "compile", broken)
+    args = _objective_inputs()
+    obj = objective_module.Objective(compile=True, batch_size=64)
+    with pytest.warns(RuntimeWarning, match="eager mode"):
+        loss = obj(*args)
+    assert not obj.compiled
+    torch.testing.assert_close(loss, objective_module.objective(*args))
+
+
+@pytest.mark.slow
+def test_compiled_objective_matches_eager_in_value_and_gradients() -> None:
+    args = _objective_inputs()
+    delan = args[0]
+    obj = objective_module.Objective(compile=True, batch_size=64)
+    results = []
+    for fn in (obj, objective_module.objective):
+        loss = fn(*args)
+        grads = torch.autograd.grad(loss, list(delan.parameters()), materialize_grads=True)
+        results.append((loss.detach(), grads))
+    (l1, g1), (l2, g2) = results
+    assert obj.compiled
+    torch.testing.assert_close(l1, l2, rtol=1e-5, atol=1e-6)
+    for a, b in zip(g1, g2, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()) + 1e-8)
