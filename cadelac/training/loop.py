@@ -1,10 +1,11 @@
 """Joint training of the history encoder and the residual DeLaN (the paper's Algorithm 1).
 
-    z = E(history),   loss = mean_{b, j} ((f~^-1(q, qd, qdd; z)_j - tau_res_j) / s_j)²
+    z = E(history),   loss = mean_{b, j} ((f~^-1(q, qd, qdd; z)_j - tau_res_j) / s_j)² + priors
 
 with ``s_j`` the per-joint RMS of the training residual torque, so that the wrist joints
 (residuals of 0.1 N·m) weigh as much as the shoulder (tens of N·m). Adam, one step per batch,
-validation on the held-out environments after every epoch.
+validation on the held-out environments after every epoch. The loss and its two inertia
+priors are :mod:`cadelac.training.objective`.
 
 Reliability:
 
@@ -129,11 +130,6 @@ def stream_seed(seed: int, epoch: int, batch: int = -1) -> int:
     """A seed for the draws of (epoch, batch); distinct streams for distinct triples."""
     x = (seed * 0x9E3779B1 + (epoch + 1) * 0x85EBCA77 + (batch + 2) * 0xC2B2AE3D) & (2**63 - 1)
     return x ^ (x >> 29)
-
-
-def normalised_loss(pred: Tensor, target: Tensor, scale: Tensor) -> Tensor:
-    """``mean(((pred - target) / scale)²)`` over batch and joints."""
-    return ((pred - target) / scale).square().mean()
 
 
 @torch.no_grad()
