@@ -83,8 +83,8 @@ class FusedLSTMKernel:
         if sizes[7] != self.dtype.itemsize:
             raise CadelacError(f"LSTM kernel built for {sizes[7]}-byte reals, want {self.dtype}")
         self._lib = lib
-        # Reused cache buffers: a fresh 18 MB tensor per training step (the paper's batch)
-        # costs its page faults every step, which measured as much as the kernel itself.
+        # Reused state buffers: spares a fresh 18 MB tensor (the paper's batch) and its page
+        # faults every step. A large validation batch's buffer is kept and sliced as well.
         self._pool: list[Tensor] = []
         self._pool_lock = threading.Lock()
 
