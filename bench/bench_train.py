@@ -94,8 +94,10 @@ def main() -> None:
         if device.type == "cuda":
             torch.cuda.synchronize()
 
+    default_min_batch = encoder_module.FUSED_MIN_BATCH
+
     def make_step(loss_fn: Callable[..., torch.Tensor], fused_lstm: bool) -> Callable[[], None]:
-        min_batch = encoder_module.FUSED_MIN_BATCH if fused_lstm else B + 1
+        min_batch = default_min_batch if fused_lstm else B + 1
 
         def step() -> None:
             encoder_module.FUSED_MIN_BATCH = min_batch
@@ -138,7 +140,7 @@ def main() -> None:
     for _ in range(args.rounds):
         for name, step in variants.items():
             times[name].append(time_block(step, args.steps))
-    encoder_module.FUSED_MIN_BATCH = 64
+    encoder_module.FUSED_MIN_BATCH = default_min_batch
 
     t_naive = statistics.median(times["naive double autograd"])
     table = Table(title=f"training step, batch {B}, {args.threads} thread(s), {device}")
