@@ -48,6 +48,18 @@ def tril_layout(nq: int) -> tuple[Tensor, Tensor]:
     return torch.cat((diag, rows)), torch.cat((diag, cols))
 
 
+def gram(L: Tensor) -> Tensor:
+    """``L L^T`` for a batch of factors (B, n, n).
+
+    Inside ``torch.compile`` this is written as a broadcast product and a sum, which inductor
+    fuses with its neighbours into one loop; as an extern ``bmm`` of 1024 7×7 matrices it cost
+    about 0.25 ms per call, forward and twice in backward. Eagerly, ``bmm`` is the faster form.
+    """
+    if torch.compiler.is_compiling():
+        return (L.unsqueeze(-2) * L.unsqueeze(-3)).sum(-1)
+    return L @ L.transpose(-1, -2)
+
+
 class ResidualDeLaN(nn.Module):
     """``tau_res = f~^-1(q, qd, qdd; z)`` with the DeLaN structure.
 
@@ -114,7 +126,7 @@ class ResidualDeLaN(nn.Module):
     def mass_matrix(self, q: Tensor, z: Tensor) -> Tensor:
         """``H~(q, z) = L L^T`` (B, nq, nq) [kg·m²]."""
         L, _ = self._factor(q, z)
-        return L @ L.transpose(-1, -2)
+        return gram(L)
 
     def potential(self, q: Tensor, z: Tensor) -> Tensor:
         """``V~(q, z)`` (B,) [J]."""
@@ -146,9 +158,7 @@ class ResidualDeLaN(nn.Module):
     def terms(self, q: Tensor, qd: Tensor, z: Tensor) -> DeLaNTerms:
         """``H~`` (B, nq, nq), ``c~`` (B, nq) and ``g~`` (B, nq) at (q [rad], qd [rad/s], z)."""
         L, dentries = self._factor(q, z)
-        return DeLaNTerms(
-            L @ L.transpose(-1, -2), self._coriolis(L, dentries, qd), self.gravity(q, z)
-        )
+        return DeLaNTerms(gram(L), self._coriolis(L, dentries, qd), self.gravity(q, z))
 
     def forward(self, q: Tensor, qd: Tensor, qdd: Tensor, z: Tensor) -> Tensor:
         """Residual inverse dynamics ``tau_res = H~ qdd + c~ + g~`` (B, nq) [N·m].
@@ -165,7 +175,7 @@ class ResidualDeLaN(nn.Module):
         """``tau_res`` (B, nq) [N·m] and ``H~`` (B, nq, nq) [kg·m²] from one evaluation of the
         inertia network (what the training loss and its inertia priors need)."""
         L, dentries = self._factor(q, z)
-        H = L @ L.transpose(-1, -2)
+        H = gram(L)
         tau = (H @ qdd.unsqueeze(-1)).squeeze(-1)
         return tau + self._coriolis(L, dentries, qd) + self.gravity(q, z), H
 

@@ -62,8 +62,10 @@ class HistoryEncoder(nn.Module):
 
     def forward(self, history: Tensor) -> Tensor:
         """Context z (B, nz) from raw, unnormalised histories (B, n_h, n_features)."""
-        x = (history - self.input_mean) / self.input_std
-        last = lstm_last_output(self.lstm, x) if x.shape[0] >= FUSED_MIN_BATCH else None
+        last = None
+        if history.shape[0] >= FUSED_MIN_BATCH:
+            # The kernel normalises as it loads the sequences into its SIMD lanes.
+            last = lstm_last_output(self.lstm, history, self.input_mean, self.input_std)
         if last is None:
-            last = self.lstm(x)[0][:, -1]
+            last = self.lstm((history - self.input_mean) / self.input_std)[0][:, -1]
         return self.head(last)

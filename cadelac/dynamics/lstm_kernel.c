@@ -7,17 +7,21 @@
  *   i = sig(a_i), f = sig(a_f), g = tanh(a_g), o = sig(a_o)
  *   c_t = f c_{t-1} + i g,     h_t = o tanh(c_t)              (h_0 = c_0 = 0)
  *
- * Layout: the batch is cut into tiles of V sequences and a tile's sequences sit in the
- * SIMD lanes (arrays [..][V]), so every multiply-add and every gate is a full vector
- * operation even though the layers are only 10 units wide. Tiles are split across OpenMP
- * threads in contiguous ranges; the weight gradient is summed per thread and lane, then reduced in a
- * fixed order (deterministic for a given thread count).
+ * Layout: the inputs are row-major tensors (x [B][T][NI], h [B][NH]). The kernel cuts the
+ * batch into tiles of V sequences and moves a tile's sequences into the SIMD lanes (arrays
+ * [..][V]), so every multiply-add and every gate is a full vector operation even though the
+ * layers are only 10 units wide. Tiles are split across OpenMP threads in contiguous
+ * ranges; the weight gradient is summed per thread and lane, then reduced in a fixed order
+ * (deterministic for a given thread count).
  *
  * The sizes come in as macros (T, NI, NH, NL, V, REAL_DOUBLE) so that every loop bound is a
- * compile-time constant. Weights: per layer l, [W_ih W_hh] row-major (4 NH x (in_l + NH))
- * followed by b_ih + b_hh (4 NH); layers concatenated.
+ * compile-time constant. The parameters are nn.LSTM's own tensors; inside, they are packed
+ * per layer l as [W_ih W_hh] row-major (4 NH x (in_l + NH)) followed by b_ih + b_hh (4 NH).
  */
 #include <math.h>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 #include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -45,7 +49,7 @@ _Static_assert(sizeof(vr) == V * sizeof(real), "V must be the lanes of a 64-byte
 #define WOFF(l) ((l) == 0 ? 0 : WSIZE0 + ((l) - 1) * WSIZE1)
 #define WTOTAL (WSIZE0 + (NL - 1) * WSIZE1)
 #define GB (G % 8 == 0 ? 8 : 4) /* gate rows per register block (G = 4 NH) */
-#define KB 4                    /* columns per register block */
+#define KB 5 /* columns per register block */
 /* per-tile cache, in rows of V: h, c and tanh c [T][NL][NH], activated gates [T][NL][G] */
 #define HS_OFF(t, l) ((((t) * NL) + (l)) * NH)
 #define GS_OFF(t, l) ((((t) * NL) + (l)) * G)
@@ -59,14 +63,28 @@ static const vr zeros[K1];
 
 INLINE vr vsel(vi mask, vr a, vr b) { return (vr)((mask & (vi)a) | (~mask & (vi)b)); }
 
-/* exp by Cody-Waite range reduction and a Taylor polynomial, on whole vectors, of x clamped
- * to [lo, hi]; relative error ~1e-16 (double) / ~1e-7 (float). NaN propagates (both clamps
- * compare false). */
+/* Clamp to [lo, hi]; NaN stays NaN. AVX-512's max/min return their second operand when
+ * either is NaN, which is x here; the generic form compares false for NaN and keeps x. */
+#if defined(__AVX512F__) && REAL_DOUBLE
+#define VMAX(lo, x) ((vr)_mm512_max_pd((__m512d)(lo), (__m512d)(x)))
+#define VMIN(hi, x) ((vr)_mm512_min_pd((__m512d)(hi), (__m512d)(x)))
+#elif defined(__AVX512F__)
+#define VMAX(lo, x) ((vr)_mm512_max_ps((__m512)(lo), (__m512)(x)))
+#define VMIN(hi, x) ((vr)_mm512_min_ps((__m512)(hi), (__m512)(x)))
+#else
+#define VMAX(lo, x) vsel((x) < (lo), (lo), (x))
+#define VMIN(hi, x) vsel((x) > (hi), (hi), (x))
+#endif
+
+/* exp of x clamped to [lo, hi], on whole vectors: e^x = 2^n e^r with n = round(x / ln 2)
+ * (Cody-Waite: ln 2 in two parts, so r = x - n ln 2 is exact to the last bits) and a
+ * polynomial for e^r, |r| <= ln2 / 2. Double: Taylor to r^13, relative error ~1e-16.
+ * Float: a degree-5 minimax polynomial (fitted for relative error), ~2e-7 (1-2 ulp).
+ * The result is p * 2^n, by AVX-512's scalef where present (one instruction) or by building
+ * 2^n's exponent bits. NaN propagates. */
 INLINE vr vexp_clamped(vr x, const real lo_, const real hi_) {
-    const vr lo = (vr){} + lo_, hi = (vr){} + hi_;
+    x = VMIN((vr){} + hi_, VMAX((vr){} + lo_, x));
 #if REAL_DOUBLE
-    x = vsel(x < lo, lo, x);
-    x = vsel(x > hi, hi, x);
     const vr n = (x * R(1.4426950408889634) + R(6755399441055744.0)) - R(6755399441055744.0);
     vr r = x - n * R(6.93145751953125e-1);
     r = r - n * R(1.42860682030941723212e-6);
@@ -84,24 +102,27 @@ INLINE vr vexp_clamped(vr x, const real lo_, const real hi_) {
     p = p * r + R(0.5);
     p = p * r + R(1.0);
     p = p * r + R(1.0);
-    const vi e = (__builtin_convertvector(n, vi) + 1023) << 52;
+#if defined(__AVX512F__)
+    return (vr)_mm512_scalef_pd((__m512d)p, (__m512d)n);
 #else
-    x = vsel(x < lo, lo, x);
-    x = vsel(x > hi, hi, x);
+    return p * (vr)((__builtin_convertvector(n, vi) + 1023) << 52);
+#endif
+#else
     const vr n = (x * R(1.44269504) + R(12582912.0)) - R(12582912.0);
     vr r = x - n * R(0.693359375);
     r = r + n * R(2.12194440e-4);
-    vr p = (vr){} + R(1.0 / 5040.0);
-    p = p * r + R(1.0 / 720.0);
-    p = p * r + R(1.0 / 120.0);
-    p = p * r + R(1.0 / 24.0);
-    p = p * r + R(1.0 / 6.0);
-    p = p * r + R(0.5);
+    vr p = (vr){} + R(0.008290314642256214);
+    p = p * r + R(0.04189793026104755);
+    p = p * r + R(0.1666763620199091);
+    p = p * r + R(0.49999149523354386);
+    p = p * r + R(0.9999997071857702);
     p = p * r + R(1.0);
-    p = p * r + R(1.0);
-    const vi e = (__builtin_convertvector(n, vi) + 127) << 23;
+#if defined(__AVX512F__)
+    return (vr)_mm512_scalef_ps((__m512)p, (__m512)n);
+#else
+    return p * (vr)((__builtin_convertvector(n, vi) + 127) << 23);
 #endif
-    return p * (vr)e;
+#endif
 }
 
 #if REAL_DOUBLE
@@ -185,23 +206,20 @@ static void forward_tile(const real *restrict w, const vr *restrict xt, vr *rest
     for (int k = 0; k < NH; ++k) hout[k] = hs[HS_OFF(T - 1, NL - 1) + k];
 }
 
-/* out[k] = sum_g W[g][k0 + k] da[g] for k < ncols    (W row stride kw) */
+/* out[k] = sum_g W[g][k0 + k] da[g] for k < ncols    (W row stride kw), in column blocks of
+ * up to TB accumulators: each da[g] is loaded once per block. */
+#define TB 10
 INLINE void transposed_product(const real *restrict wl, const int kw, const int k0,
                                const int ncols, const vr *restrict da, vr *restrict out) {
-    int k = 0;
-    for (; k + 2 * KB <= ncols; k += 2 * KB) {
-        vr acc[2 * KB];
-        for (int kk = 0; kk < 2 * KB; ++kk) acc[kk] = (vr){};
+    for (int k = 0; k < ncols; k += TB) {
+        const int nb = ncols - k < TB ? ncols - k : TB;
+        vr acc[TB];
+        for (int kk = 0; kk < nb; ++kk) acc[kk] = (vr){};
         for (int g = 0; g < G; ++g) {
             const vr d = da[g];
-            for (int kk = 0; kk < 2 * KB; ++kk) acc[kk] += wl[g * kw + k0 + k + kk] * d;
+            for (int kk = 0; kk < nb; ++kk) acc[kk] += wl[g * kw + k0 + k + kk] * d;
         }
-        for (int kk = 0; kk < 2 * KB; ++kk) out[k + kk] = acc[kk];
-    }
-    for (; k < ncols; ++k) {
-        vr acc = {};
-        for (int g = 0; g < G; ++g) acc += wl[g * kw + k0 + k] * da[g];
-        out[k] = acc;
+        for (int kk = 0; kk < nb; ++kk) out[k + kk] = acc[kk];
     }
 }
 
@@ -287,25 +305,97 @@ static void backward_tile(const real *restrict w, const vr *restrict xt,
     }
 }
 
+/* Tile transposes: the sequences b0 .. b0 + n - 1 of a row-major [B][width] array to and
+ * from rows of lanes [width][V] (lanes past the batch's end read as zero). A few thousand
+ * scalar moves per tile, against some 10^5 vector operations of the tile's recurrence. */
+static void gather_tile(const real *restrict x, const int n, const int width, vr *restrict xt) {
+    for (int i = 0; i < width; ++i) xt[i] = (vr){};
+    for (int j = 0; j < n; ++j)
+        for (int i = 0; i < width; ++i) xt[i][j] = x[(size_t)j * width + i];
+}
+
+static void scatter_tile(const vr *restrict xt, const int n, const int width, real *restrict x) {
+    for (int j = 0; j < n; ++j)
+        for (int i = 0; i < width; ++i) x[(size_t)j * width + i] = xt[i][j];
+}
+
+/* The input tile, normalised on the way in: xt[t][i] = (x[t][i] - mean[i]) * inv_std[i]. */
+static void gather_inputs(const real *restrict x, const int n, const real *restrict mean,
+                          const real *restrict inv_std, vr *restrict xt) {
+    for (int i = 0; i < T * NI; ++i) xt[i] = (vr){};
+    for (int j = 0; j < n; ++j)
+        for (int t = 0; t < T; ++t)
+            for (int i = 0; i < NI; ++i)
+                xt[t * NI + i][j] = (x[((size_t)j * T + t) * NI + i] - mean[i]) * inv_std[i];
+}
+
+/* nn.LSTM's parameters (per layer: weight_ih, weight_hh, bias_ih, bias_hh) to the kernel's
+ * weight vector: per layer [W_ih W_hh] row-major (G x kw), then b_ih + b_hh. */
+static void pack_weights(const real *const *params, real *restrict w) {
+    for (int l = 0; l < NL; ++l) {
+        const int kin = l == 0 ? NI : NH, kw = kin + NH;
+        const real *wih = params[4 * l], *whh = params[4 * l + 1];
+        const real *bih = params[4 * l + 2], *bhh = params[4 * l + 3];
+        real *wl = w + WOFF(l);
+        for (int g = 0; g < G; ++g) {
+            for (int k = 0; k < kin; ++k) wl[g * kw + k] = wih[g * kin + k];
+            for (int k = 0; k < NH; ++k) wl[g * kw + kin + k] = whh[g * NH + k];
+            wl[G * kw + g] = bih[g] + bhh[g];
+        }
+    }
+}
+
+/* The inverse for gradients: both biases get the gradient of their sum. */
+static void unpack_grads(const real *restrict dw, real *const *grads) {
+    for (int l = 0; l < NL; ++l) {
+        const int kin = l == 0 ? NI : NH, kw = kin + NH;
+        real *gih = grads[4 * l], *ghh = grads[4 * l + 1];
+        real *gbih = grads[4 * l + 2], *gbhh = grads[4 * l + 3];
+        const real *dl = dw + WOFF(l);
+        for (int g = 0; g < G; ++g) {
+            for (int k = 0; k < kin; ++k) gih[g * kin + k] = dl[g * kw + k];
+            for (int k = 0; k < NH; ++k) ghh[g * NH + k] = dl[g * kw + kin + k];
+            gbih[g] = gbhh[g] = dl[G * kw + g];
+        }
+    }
+}
+
 typedef struct {
-    int begin, end;
-    const real *w;
-    const vr *xt, *dhout;
-    vr *cache, *hout, *dxt;
-    vr *dwacc, *dabuf;
+    int begin, end, batch;
+    const real *w, *x, *mean, *inv_std, *dhout;
+    real *hout, *dx;
+    vr *cache, *dwacc, *dabuf;
 } job;
 
+static int tile_rows(const job *jb, int b) {
+    const int n = jb->batch - b * V;
+    return n < V ? n : V;
+}
+
 static void forward_job(const job *jb) {
-    for (int b = jb->begin; b < jb->end; ++b)
-        forward_tile(jb->w, jb->xt + (size_t)b * T * NI, jb->cache + (size_t)b * TILE_CACHE / V,
-                     jb->hout + (size_t)b * NH);
+    vr xt[T * NI], hout[NH];
+    for (int b = jb->begin; b < jb->end; ++b) {
+        const int n = tile_rows(jb, b);
+        gather_inputs(jb->x + (size_t)b * V * T * NI, n, jb->mean, jb->inv_std, xt);
+        forward_tile(jb->w, xt, jb->cache + (size_t)b * TILE_CACHE / V, hout);
+        scatter_tile(hout, n, NH, jb->hout + (size_t)b * V * NH);
+    }
 }
 
 static void backward_job(const job *jb) {
-    for (int b = jb->begin; b < jb->end; ++b)
-        backward_tile(jb->w, jb->xt + (size_t)b * T * NI, jb->cache + (size_t)b * TILE_CACHE / V,
-                      jb->dhout + (size_t)b * NH, jb->dwacc,
-                      jb->dxt ? jb->dxt + (size_t)b * T * NI : NULL, jb->dabuf);
+    vr xt[T * NI], dxt[T * NI], dhout[NH];
+    for (int b = jb->begin; b < jb->end; ++b) {
+        const int n = tile_rows(jb, b);
+        gather_inputs(jb->x + (size_t)b * V * T * NI, n, jb->mean, jb->inv_std, xt);
+        gather_tile(jb->dhout + (size_t)b * V * NH, n, NH, dhout);
+        backward_tile(jb->w, xt, jb->cache + (size_t)b * TILE_CACHE / V, dhout, jb->dwacc,
+                      jb->dx ? dxt : NULL, jb->dabuf);
+        if (!jb->dx) continue;
+        /* d/dx of the raw input: the normalisation's 1 / std on each column */
+        for (int t = 0; t < T; ++t)
+            for (int i = 0; i < NI; ++i) dxt[t * NI + i] *= jb->inv_std[i];
+        scatter_tile(dxt, n, T * NI, jb->dx + (size_t)b * V * T * NI);
+    }
 }
 
 /* Runs fn over [0, ntiles) in nthreads contiguous parts on OpenMP threads. Linked against
@@ -340,35 +430,80 @@ int lstm_sizes(int *out) {
     return 0;
 }
 
-/* xt [ntiles][T][NI][V] -> hout [ntiles][NH][V]; cache [ntiles][TILE_CACHE] for backward. */
-int lstm_forward(int ntiles, const real *w, const real *xt, real *cache, real *hout,
-                 int nthreads) {
+static int tiles_of(int batch) { return (batch + V - 1) / V; }
+
+/* 1 / std (or ones, and zero mean, when no statistics are given). */
+static void normalisation(const real *mean, const real *std, real *m, real *inv_std) {
+    for (int i = 0; i < NI; ++i) {
+        m[i] = mean ? mean[i] : R(0);
+        inv_std[i] = std ? R(1) / std[i] : R(1);
+    }
+}
+
+/* x [batch][T][NI], normalised as (x - mean) / std (each NI, or NULL) -> hout [batch][NH];
+ * cache [ceil(batch / V)][TILE_CACHE] for backward. params: nn.LSTM's 4 NL tensors. */
+int lstm_forward(int batch, const real *const *params, const real *mean, const real *std,
+                 const real *x, real *cache, real *hout, int nthreads) {
+    const int ntiles = tiles_of(batch);
     nthreads = clamp_threads(nthreads, ntiles);
+    real m[NI], s[NI];
+    normalisation(mean, std, m, s);
+    real *w = malloc(WTOTAL * sizeof(real));
+    if (!w) return -1;
+    pack_weights(params, w);
     job jobs[MAX_THREADS];
     for (int i = 0; i < nthreads; ++i)
-        jobs[i] = (job){0, 0, w, (const vr *)xt, NULL, (vr *)cache, (vr *)hout, NULL, NULL, NULL};
+        jobs[i] = (job){.batch = batch,
+                        .w = w,
+                        .x = x,
+                        .mean = m,
+                        .inv_std = s,
+                        .hout = hout,
+                        .cache = (vr *)cache};
     run_jobs(forward_job, jobs, ntiles, nthreads);
+    free(w);
     return 0;
 }
 
-/* dhout [ntiles][NH][V] -> dw [WTOTAL] (overwritten), dxt [ntiles][T][NI][V] (or NULL). */
-int lstm_backward(int ntiles, const real *w, const real *xt, const real *cache,
-                  const real *dhout, real *dw, real *dxt, int nthreads) {
+/* dhout [batch][NH] -> grads (nn.LSTM's 4 NL tensors, overwritten) and dx [batch][T][NI]
+ * of the raw input (or NULL). */
+int lstm_backward(int batch, const real *const *params, const real *mean, const real *std,
+                  const real *x, const real *cache, const real *dhout, real *const *grads,
+                  real *dx, int nthreads) {
+    const int ntiles = tiles_of(batch);
     nthreads = clamp_threads(nthreads, ntiles);
+    real m[NI], s[NI];
+    normalisation(mean, std, m, s);
     const size_t per_thread = (size_t)WTOTAL + TILE_G; /* rows: weight accumulators, da */
     vr *scratch = calloc((size_t)nthreads * per_thread, sizeof(vr));
-    if (!scratch) return -1;
+    real *w = malloc(2 * WTOTAL * sizeof(real)), *dw = w + WTOTAL;
+    if (!scratch || !w) {
+        free(scratch);
+        free(w);
+        return -1;
+    }
+    pack_weights(params, w);
     job jobs[MAX_THREADS];
     for (int i = 0; i < nthreads; ++i)
-        jobs[i] = (job){0,        0,    w, (const vr *)xt, (const vr *)dhout, (vr *)cache, NULL,
-                        (vr *)dxt, scratch + i * per_thread, scratch + i * per_thread + WTOTAL};
+        jobs[i] = (job){.batch = batch,
+                        .w = w,
+                        .x = x,
+                        .mean = m,
+                        .inv_std = s,
+                        .dhout = dhout,
+                        .dx = dx,
+                        .cache = (vr *)cache,
+                        .dwacc = scratch + i * per_thread,
+                        .dabuf = scratch + i * per_thread + WTOTAL};
     run_jobs(backward_job, jobs, ntiles, nthreads);
     for (int n = 0; n < WTOTAL; ++n) {
-        real s = 0;
+        real sum = 0;
         for (int i = 0; i < nthreads; ++i)
-            for (int j = 0; j < V; ++j) s += jobs[i].dwacc[n][j];
-        dw[n] = s;
+            for (int j = 0; j < V; ++j) sum += jobs[i].dwacc[n][j];
+        dw[n] = sum;
     }
+    unpack_grads(dw, grads);
     free(scratch);
+    free(w);
     return 0;
 }

@@ -25,6 +25,7 @@ import ctypes
 import functools
 import threading
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,12 +74,12 @@ class FusedLSTMKernel:
         )
         lib = ctypes.CDLL(str(lib_path))
         p, i = ctypes.c_void_p, ctypes.c_int
-        lib.lstm_forward.argtypes = [i, p, p, p, p, i]
-        lib.lstm_backward.argtypes = [i, p, p, p, p, p, p, i]
+        lib.lstm_forward.argtypes = [i, p, p, p, p, p, p, i]
+        lib.lstm_backward.argtypes = [i, p, p, p, p, p, p, p, p, i]
         lib.lstm_forward.restype = lib.lstm_backward.restype = i
         sizes = (ctypes.c_int * 8)()
         lib.lstm_sizes(sizes)
-        self.n_weights, self.tile_cache = sizes[5], sizes[6]
+        self.tile_cache = sizes[6]
         self.dtype = torch.float64 if shape.double else torch.float32
         if sizes[7] != self.dtype.itemsize:
             raise CadelacError(f"LSTM kernel built for {sizes[7]}-byte reals, want {self.dtype}")
@@ -106,51 +107,59 @@ class FusedLSTMKernel:
             self._pool.sort(key=Tensor.numel, reverse=True)
             del self._pool[2:]
 
-    def to_tiles(self, x: Tensor) -> Tensor:
-        """(B, ...) → zero-padded tiles (ceil(B / V), ..., V): the sequences in the last axis."""
-        V = self.shape.lanes
-        B = x.shape[0]
-        ntiles = -(-B // V)
-        if ntiles * V != B:
-            x = torch.cat((x, x.new_zeros(ntiles * V - B, *x.shape[1:])))
-        x = x.reshape(ntiles, V, *x.shape[1:])
-        return x.permute(0, *range(2, x.dim()), 1).contiguous()
-
     @staticmethod
-    def from_tiles(xt: Tensor, batch: int) -> Tensor:
-        """Inverse of :meth:`to_tiles`: (ntiles, ..., V) → (batch, ...)."""
-        x = xt.permute(0, xt.dim() - 1, *range(1, xt.dim() - 1))
-        return x.reshape(-1, *xt.shape[1:-1])[:batch]
+    def _pointers(tensors: Sequence[Tensor]) -> ctypes.Array[ctypes.c_void_p]:
+        return (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
 
-    def forward(self, xt: Tensor, w: Tensor, threads: int) -> tuple[Tensor, Tensor]:
-        """Top layer's last hidden state in tiles (B / V, NH, V) and the cache for backward."""
-        ntiles = xt.shape[0]
-        cache = self.acquire_cache(ntiles, xt)
-        hout = xt.new_empty(ntiles, self.shape.hidden, self.shape.lanes)
-        self._lib.lstm_forward(
-            ntiles, w.data_ptr(), xt.data_ptr(), cache.data_ptr(), hout.data_ptr(), threads
+    def forward(
+        self, x: Tensor, params: Sequence[Tensor], norm: Normalisation, threads: int
+    ) -> tuple[Tensor, Tensor]:
+        """Top layer's last hidden state (B, NH) of the sequences x (B, T, NI), normalised
+        by ``norm``, and the cache for backward. All tensors contiguous; ``params`` are the
+        LSTM's own (per layer: weight_ih, weight_hh, bias_ih, bias_hh)."""
+        batch = x.shape[0]
+        cache = self.acquire_cache(-(-batch // self.shape.lanes), x)
+        hout = x.new_empty(batch, self.shape.hidden)
+        rc = self._lib.lstm_forward(
+            batch,
+            self._pointers(params),
+            *norm.pointers(),
+            x.data_ptr(),
+            cache.data_ptr(),
+            hout.data_ptr(),
+            threads,
         )
+        if rc != 0:
+            raise MemoryError("LSTM kernel: out of memory for the packed weights")
         return hout, cache
 
     def backward(
-        self, xt: Tensor, w: Tensor, cache: Tensor, dhout: Tensor, need_dx: bool, threads: int
-    ) -> tuple[Tensor, Tensor | None]:
-        """Gradients of the flat weights (n_weights,) and, if asked, of the input tiles."""
-        dw = w.new_empty(self.n_weights)
-        dxt = torch.empty_like(xt) if need_dx else None
+        self,
+        x: Tensor,
+        params: Sequence[Tensor],
+        norm: Normalisation,
+        cache: Tensor,
+        dh: Tensor,
+        need_dx: bool,
+        threads: int,
+    ) -> tuple[list[Tensor], Tensor | None]:
+        """Gradients of ``params`` and, if asked, of the raw input x (B, T, NI)."""
+        grads = [torch.empty_like(p) for p in params]
+        dx = torch.empty_like(x) if need_dx else None
         rc = self._lib.lstm_backward(
-            xt.shape[0],
-            w.data_ptr(),
-            xt.data_ptr(),
+            x.shape[0],
+            self._pointers(params),
+            *norm.pointers(),
+            x.data_ptr(),
             cache.data_ptr(),
-            dhout.data_ptr(),
-            dw.data_ptr(),
-            dxt.data_ptr() if dxt is not None else None,
+            dh.data_ptr(),
+            self._pointers(grads),
+            dx.data_ptr() if dx is not None else None,
             threads,
         )
         if rc != 0:
             raise MemoryError("LSTM kernel: out of memory for the backward pass's scratch")
-        return dw, dxt
+        return grads, dx
 
 
 @functools.cache
@@ -169,40 +178,56 @@ class _Lease:
         self.kernel.release_cache(self.buffer)
 
 
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-feature input statistics, ``x' = (x - mean) / std`` with ``mean``, ``std`` (NI,)
+    contiguous in the kernel's dtype, applied inside the kernel as it moves a tile into the
+    lanes. None for either means no shift / no scaling."""
+
+    mean: Tensor | None = None
+    std: Tensor | None = None
+
+    @staticmethod
+    def of(mean: Tensor | None, std: Tensor | None, like: Tensor) -> Normalisation:
+        def conv(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.detach().to(like.dtype).contiguous()
+
+        return Normalisation(conv(mean), conv(std))
+
+    def pointers(self) -> tuple[int | None, int | None]:
+        mean, std = self.mean, self.std
+        return (
+            None if mean is None else mean.data_ptr(),
+            None if std is None else std.data_ptr(),
+        )
+
+
 class _FusedLSTMLast(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x: Tensor, w: Tensor, kernel: FusedLSTMKernel) -> Tensor:
+    def forward(
+        ctx: Any, x: Tensor, kernel: FusedLSTMKernel, norm: Normalisation, *params: Tensor
+    ) -> Tensor:
         threads = torch.get_num_threads()
-        xt = kernel.to_tiles(x.contiguous())
-        hout, cache = kernel.forward(xt, w.contiguous(), threads)
-        ctx.kernel, ctx.xt, ctx.lease = kernel, xt, _Lease(kernel, cache)
-        ctx.batch, ctx.threads = x.shape[0], threads
-        ctx.save_for_backward(w)
-        return kernel.from_tiles(hout, x.shape[0])
+        hout, cache = kernel.forward(x, params, norm, threads)
+        ctx.kernel, ctx.x, ctx.norm = kernel, x, norm
+        ctx.lease, ctx.threads = _Lease(kernel, cache), threads
+        ctx.save_for_backward(*params)
+        return hout
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, dh: Tensor) -> tuple[Tensor | None, Tensor, None]:
-        (w,) = ctx.saved_tensors
+    def backward(ctx: Any, dh: Tensor) -> tuple[Tensor | None, ...]:
         kernel: FusedLSTMKernel = ctx.kernel
-        dhout = kernel.to_tiles(dh)  # (B / V, NH, V)
-        dw, dxt = kernel.backward(
-            ctx.xt, w.contiguous(), ctx.lease.buffer, dhout, ctx.needs_input_grad[0], ctx.threads
+        grads, dx = kernel.backward(
+            ctx.x,
+            ctx.saved_tensors,
+            ctx.norm,
+            ctx.lease.buffer,
+            dh.contiguous(),
+            ctx.needs_input_grad[0],
+            ctx.threads,
         )
-        dx = kernel.from_tiles(dxt, ctx.batch) if dxt is not None else None
-        return dx, dw, None
-
-
-def flat_weights(lstm: nn.LSTM) -> Tensor:
-    """The kernel's weight vector from ``lstm``'s parameters (differentiable): per layer
-    ``[W_ih W_hh]`` row-major, then ``b_ih + b_hh``."""
-    parts = []
-    for layer in range(lstm.num_layers):
-        w_ih = getattr(lstm, f"weight_ih_l{layer}")
-        w_hh = getattr(lstm, f"weight_hh_l{layer}")
-        parts.append(torch.cat((w_ih, w_hh), dim=1).reshape(-1))
-        parts.append(getattr(lstm, f"bias_ih_l{layer}") + getattr(lstm, f"bias_hh_l{layer}"))
-    return torch.cat(parts)
+        return (dx, None, None, *grads)
 
 
 def supported(lstm: nn.LSTM, x: Tensor) -> bool:
@@ -223,9 +248,13 @@ def supported(lstm: nn.LSTM, x: Tensor) -> bool:
 _warned = False
 
 
-def lstm_last_output(lstm: nn.LSTM, x: Tensor) -> Tensor | None:
-    """``lstm(x)[0][:, -1]`` (B, hidden) by the fused kernel, or None where it does not apply
-    (the caller then runs ``lstm`` itself). A compiler failure warns once and disables it."""
+def lstm_last_output(
+    lstm: nn.LSTM, x: Tensor, mean: Tensor | None = None, std: Tensor | None = None
+) -> Tensor | None:
+    """``lstm((x - mean) / std)[0][:, -1]`` (B, hidden) by the fused kernel (no
+    normalisation where ``mean``/``std`` are None), or None where it does not apply (the
+    caller then runs ``lstm`` itself). A compiler failure warns once and disables it.
+    Gradients flow to ``x`` and to the LSTM's parameters, not to the statistics."""
     global _warned
     if _warned or not supported(lstm, x):
         return None
@@ -242,12 +271,17 @@ def lstm_last_output(lstm: nn.LSTM, x: Tensor) -> Tensor | None:
             stacklevel=2,
         )
         return None
-    w = flat_weights(lstm)
-    if torch.is_grad_enabled() and (x.requires_grad or w.requires_grad):
-        out: Tensor = _FusedLSTMLast.apply(x, w, kernel)
+    x = x.contiguous()
+    norm = Normalisation.of(mean, std, x)
+    params = [
+        getattr(lstm, f"{name}_l{layer}").contiguous()
+        for layer in range(lstm.num_layers)
+        for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+    ]
+    if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
+        out: Tensor = _FusedLSTMLast.apply(x, kernel, norm, *params)
         return out
     # No graph (validation, inference): the forward state is not needed afterwards.
-    xt = kernel.to_tiles(x.contiguous())
-    hout, cache = kernel.forward(xt, w.detach().contiguous(), torch.get_num_threads())
+    hout, cache = kernel.forward(x, params, norm, torch.get_num_threads())
     kernel.release_cache(cache)
-    return kernel.from_tiles(hout, x.shape[0])
+    return hout

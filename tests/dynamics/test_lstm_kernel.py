@@ -143,21 +143,30 @@ def test_unsupported_modules_and_dtypes_fall_back() -> None:
 def test_encoder_uses_the_kernel_for_training_batches_and_matches_nn_lstm(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    """The kernel path folds the input normalisation into the first layer: same z and the
+    same gradients for every encoder parameter as normalising first and running nn.LSTM."""
     torch.manual_seed(0)
     model = ContextualDeLaN(ModelConfig()).double()
-    history = torch.randn(encoder_module.FUSED_MIN_BATCH, 15, 21, dtype=torch.float64)
+    enc = model.encoder
+    enc.set_normalization(torch.randn(21, dtype=torch.float64), torch.rand(21) * 3 + 0.1)
+    history = torch.randn(encoder_module.FUSED_MIN_BATCH, 15, 21, dtype=torch.float64) * 2
     calls: list[int] = []
     real = encoder_module.lstm_last_output
 
-    def spy(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor | None:
+    def spy(lstm: nn.LSTM, x: torch.Tensor, *norm: torch.Tensor) -> torch.Tensor | None:
         calls.append(x.shape[0])
-        return real(lstm, x)
+        return real(lstm, x, *norm)
 
     monkeypatch.setattr(encoder_module, "lstm_last_output", spy)
     z = model.encode(history)
     assert calls == [encoder_module.FUSED_MIN_BATCH]
     model.encode(history[:1])  # online-sized batches stay on nn.LSTM
     assert calls == [encoder_module.FUSED_MIN_BATCH]
-    enc = model.encoder
     ref = enc.head(enc.lstm((history - enc.input_mean) / enc.input_std)[0][:, -1])
     torch.testing.assert_close(z, ref, rtol=0, atol=1e-13)
+    weights = torch.randn_like(z)
+    params = list(enc.parameters())
+    got = torch.autograd.grad((z * weights).sum(), params)
+    want = torch.autograd.grad((ref * weights).sum(), params)
+    for a, b in zip(got, want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-12)
