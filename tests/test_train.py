@@ -112,6 +112,8 @@ def test_history_windows_are_the_samples_before_and_stay_in_episodes(dataset: Pa
     rows = ws.targets
     torch.testing.assert_close(b.history[:, -1], ws.features[rows - 1])
     torch.testing.assert_close(b.history[:, 0], ws.features[rows - 5])
+    expected = torch.stack([ws.features[rows - 5 + i] for i in range(5)], dim=1)
+    assert torch.equal(b.history, expected)  # every step, in order
     torch.testing.assert_close(b.q, ws.features[rows, :7])
     torch.testing.assert_close(b.tau_res, ws.features[rows, 14:])
     # No window reaches back into the previous episode (rows 0..T-1 form episode 0).

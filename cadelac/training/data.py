@@ -47,7 +47,6 @@ class WindowSet:
         self.features, self.qdd, self.targets = features, qdd, targets
         self.n_history = n_history
         self.nq = qdd.shape[1]
-        self._offsets = torch.arange(-n_history, 0, device=features.device)
 
     def __len__(self) -> int:
         return int(self.targets.numel())
@@ -69,12 +68,15 @@ class WindowSet:
                 from (a noisy copy of ``features``, :meth:`NoiseAugmenter.noisy_features`);
                 default ``features``. The target always comes from ``features``.
         """
-        nq = self.nq
+        nq, n_h = self.nq, self.n_history
         table = self.features if measured is None else measured
-        hist_rows = rows.unsqueeze(1) + self._offsets  # (B, n_h)
-        history = table.index_select(0, hist_rows.reshape(-1)).view(
-            rows.numel(), self.n_history, 3 * nq
+        # Row s of this view is table[s : s + n_h] (no copy), so a history is one contiguous
+        # block to copy rather than n_h separately indexed rows.
+        windows = table.as_strided(
+            (table.shape[0] - n_h + 1, n_h, table.shape[1]),
+            (table.stride(0), table.stride(0), table.stride(1)),
         )
+        history = windows.index_select(0, rows - n_h)
         now = table.index_select(0, rows)
         return WindowBatch(
             history,
