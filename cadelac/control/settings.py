@@ -71,15 +71,18 @@ class MPCSettings:
             inertia only slows the response; overestimating it by more than the true inertia
             makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
             H~ learned from few payloads does for light payloads (measured, issue #5 notes).
-        residual_projection: ``"flange"`` uses the residual as ``P tau~(q, qd, beta P a)``
-            with ``P(q)`` the orthogonal projector onto ``range(J_flangeᵀ)`` (the torques
-            a wrench at the flange makes): exact for any rigid payload (its torques are
-            such wrenches, ``P ΔH P = ΔH``), and it removes learned inertia in the arm's
-            self-motion mode, where the true inertia can be tiny. ``"none"`` (default): the
-            paper. Measured with the demo's model (2 chirp / 3 lemniscate / 1 pick-place
-            episodes): diverged 0/2, 3/3, 1/1 with ``"flange"`` against 2/2, 0/3, 1/1
-            without, so it is not the default: a model trained without the projection is
-            not consistent with it (see ``TrainConfig.self_motion_penalty``).
+        residual_projection: ``"flange"`` (default) uses the residual as
+            ``P tau~(q, qd, beta P a)`` with ``P(q)`` the orthogonal projector onto
+            ``range(J_flangeᵀ)`` (the torques a wrench at the flange makes): exact for any
+            rigid payload (its torques are such wrenches, ``P ΔH P = ΔH``), and it removes
+            learned inertia in the arm's self-motion mode, where the true inertia can be
+            tiny. ``"none"``: the paper's form. Measured with the quick preset trained on the
+            1.01 M-sample dataset (issue #5 notes): on 600 chirp episodes the position RMSE
+            of joint 1 is 0.48x the nominal MPC's with ``"flange"`` against 0.89x without
+            (the other joints and the end-effector error within a few %, 12/600 diverged
+            either way); on pick-place joint 1 0.14x against 1.70x. It needs a model trained
+            with the self-motion prior (``TrainConfig.self_motion_penalty``, on by default):
+            one trained without it diverged on 3/3 lemniscate episodes with ``"flange"``.
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
             the architecture only and a retrained model starts from the cache in 0.05 s
@@ -109,7 +112,7 @@ class MPCSettings:
     residual_jacobian_stride: int | None = None
     residual_weights: ResidualWeights = "parameter"
     residual_inertia_scale: float = 1.0
-    residual_projection: ResidualProjection = "none"
+    residual_projection: ResidualProjection = "flange"
     first_iterations: int = 3
     qp_mode: str = "speed"
     qp_max_iter: int = 50
