@@ -12,7 +12,7 @@ runtime and the CasADi export read). On the CPU, batches of at least ``FUSED_MIN
 run through the fused kernel of :mod:`cadelac.dynamics.lstm_kernel` instead, which computes
 the same top-layer output and the same gradients with the sequences in SIMD lanes rather
 than per-step 10-unit matrix products: a whole training step of the paper's model went from
-35.9 to 19.7 ms with it (``bench/bench_train.py``, eager objective, 2 threads). Elsewhere
+31.5 to 15.0 ms with it (``bench/bench_train.py``, eager objective, 2 threads). Elsewhere
 (CUDA, small batches, a missing compiler) ``nn.LSTM`` runs.
 """
 

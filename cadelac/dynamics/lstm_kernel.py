@@ -12,8 +12,10 @@ of a tile in registers and L1, on torch's own OpenMP threads over the tiles. Com
 per size, dtype and CPU into the cache directory (like the MPC's libraries), loaded with
 ctypes.
 
-It is a drop-in for ``nn.LSTM`` in training: it reads the module's own parameters (the
-checkpoint format does not change) and returns their gradients through autograd. Measured
+It is a drop-in for ``nn.LSTM`` in training: it reads the module's own parameter tensors
+(the checkpoint format does not change) and returns their gradients through autograd. It
+takes the raw (B, T, NI) batch and the encoder's input statistics and normalises each tile
+as it moves it into the lanes, so torch makes neither a normalised nor a transposed copy. Measured
 (``bench/bench_train.py``) and tested in float64 against ``nn.LSTM``'s values and gradients.
 Where it does not apply (CUDA, other dtypes, projections, dropout, a compiler missing) the
 encoder uses ``nn.LSTM``.
@@ -84,7 +86,7 @@ class FusedLSTMKernel:
         if sizes[7] != self.dtype.itemsize:
             raise CadelacError(f"LSTM kernel built for {sizes[7]}-byte reals, want {self.dtype}")
         self._lib = lib
-        # Reused state buffers: spares a fresh 18 MB tensor (the paper's batch) and its page
+        # Reused state buffers: spares a fresh 21 MB tensor (the paper's batch) and its page
         # faults every step. A large validation batch's buffer is kept and sliced as well.
         self._pool: list[Tensor] = []
         self._pool_lock = threading.Lock()
