@@ -192,7 +192,11 @@ class Normalisation:
     @staticmethod
     def of(mean: Tensor | None, std: Tensor | None, like: Tensor) -> Normalisation:
         def conv(t: Tensor | None) -> Tensor | None:
-            return None if t is None else t.detach().to(like.dtype).contiguous()
+            if t is None:
+                return None
+            if t.numel() != like.shape[-1]:  # the kernel reads exactly NI values
+                raise ValueError(f"{t.numel()} statistics for {like.shape[-1]} input features")
+            return t.detach().reshape(-1).to(like.dtype).contiguous()
 
         return Normalisation(conv(mean), conv(std))
 

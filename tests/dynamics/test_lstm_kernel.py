@@ -170,3 +170,9 @@ def test_encoder_uses_the_kernel_for_training_batches_and_matches_nn_lstm(
     want = torch.autograd.grad((ref * weights).sum(), params)
     for a, b in zip(got, want, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-12)
+
+
+def test_statistics_of_the_wrong_size_are_refused() -> None:
+    lstm = _lstm(4, 3, 1, torch.float32)
+    with pytest.raises(ValueError, match="3 statistics for 4 input features"):
+        lstm_last_output(lstm, torch.randn(2, 3, 4), torch.zeros(3), torch.ones(3))
