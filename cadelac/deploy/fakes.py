@@ -30,6 +30,7 @@ class FakePolicy:
     """Inverse-dynamics feed-forward with scripted misbehaviour (see the module docstring)."""
 
     name = "fake"
+    OPTIONS = ("delay", "busy", "hang_after", "scale", "nan_after")
 
     def __init__(self, context: PolicyContext) -> None:
         self.nominal = context.nominal
@@ -80,3 +81,6 @@ class FakePolicy:
 def fake(context: PolicyContext) -> FakePolicy:
     """Factory for ``PolicySpec(factory="cadelac.deploy.fakes:fake", options={...})``."""
     return FakePolicy(context)
+
+
+fake.OPTIONS = FakePolicy.OPTIONS  # type: ignore[attr-defined]  # checked by deploy

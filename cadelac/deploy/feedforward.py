@@ -40,7 +40,23 @@ _STATUS_LEN = 24  # characters of the solver status carried across processes
 
 
 class FeedForwardError(CadelacError):
-    """The feed-forward worker could not start (policy construction or warm-up failed)."""
+    """The feed-forward worker could not start (policy construction or warm-up failed).
+
+    The message is one line (what failed); ``details`` holds the worker's traceback, if any.
+    """
+
+    def __init__(self, message: str, details: str | None = None) -> None:
+        super().__init__(message)
+        self.details = details
+
+
+def _summary(exc: BaseException) -> str:
+    """One line for a failure: a user error's own message, else ``Type: message``."""
+    text = str(exc).strip()
+    first = text.splitlines()[0] if text else ""
+    if isinstance(exc, CadelacError) and first:
+        return first
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
 @dataclass(frozen=True)
@@ -330,8 +346,8 @@ def _serve(
         horizon = spec.horizon if spec is not None else _horizon_of(inbox, nq)
         worker = _Worker(policy, nq)
         worker.warm_up(np.asarray(q0, dtype=float), horizon)
-    except BaseException:
-        status_q.put(("error", traceback.format_exc()))
+    except BaseException as exc:
+        status_q.put(("error", (_summary(exc), traceback.format_exc())))
         return
     status_q.put(("ready", None))
     scodec, rcodec = _SampleCodec(nq, horizon), _ResultCodec(nq)
@@ -350,8 +366,8 @@ def _serve(
             last, body = got
             result = worker(scodec.decode(body))
             sout.write(lambda out, r=result: rcodec.encode(r, out))
-    except BaseException:
-        status_q.put(("error", traceback.format_exc()))
+    except BaseException as exc:
+        status_q.put(("error", (_summary(exc), traceback.format_exc())))
 
 
 def _horizon_of(inbox: np.ndarray, nq: int) -> int:
@@ -362,8 +378,9 @@ def _horizon_of(inbox: np.ndarray, nq: int) -> int:
 class _SharedFeedForward:
     """Common part of the thread and process transports."""
 
-    def __init__(self, nq: int, horizon: int) -> None:
+    def __init__(self, nq: int, horizon: int, name: str = "") -> None:
         self.nq, self.horizon = nq, horizon
+        self._label = f"the policy {name!r}" if name else "the policy"
         self._scodec, self._rcodec = _SampleCodec(nq, horizon), _ResultCodec(nq)
         self._last_result_seq = 0.0
         self._error: str | None = None
@@ -374,7 +391,8 @@ class _SharedFeedForward:
     def _bind(self, inbox: np.ndarray, outbox: np.ndarray) -> None:
         self._in, self._out = _SeqLock(inbox), _SeqLock(outbox)
 
-    def _wait_ready(self, status_q: Any, timeout: float, alive: Any) -> None:
+    def _wait_ready(self, status_q: Any, timeout: float, alive: Any, how: Any = None) -> None:
+        """Block until the worker reports ready; ``how()`` says how a dead worker ended."""
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -382,14 +400,24 @@ class _SharedFeedForward:
                 break
             except queue.Empty:
                 if not alive():
-                    raise FeedForwardError("the feed-forward worker died while starting") from None
+                    # Its last report may have arrived just before it exited.
+                    try:
+                        kind, msg = status_q.get(timeout=0.5)
+                        break
+                    except queue.Empty:
+                        pass
+                    end = f" ({how()})" if how is not None else ""
+                    raise FeedForwardError(
+                        f"the feed-forward worker died while starting{end}"
+                    ) from None
                 if time.monotonic() > deadline:
                     raise FeedForwardError(
                         f"the feed-forward worker was not ready within {timeout:.0f} s"
                     ) from None
         if kind != "ready":
-            self._error = msg
-            raise FeedForwardError(f"the policy failed to start:\n{msg}")
+            line, tb = msg
+            self._error = tb
+            raise FeedForwardError(f"{self._label} failed to start: {line}", tb)
         self._status_q = status_q
         self._started = True
 
@@ -410,7 +438,7 @@ class _SharedFeedForward:
             try:
                 kind, msg = self._status_q.get_nowait()
                 if kind == "error":
-                    self._error = msg
+                    self._error = msg[1]
             except queue.Empty:
                 pass
         return self._error
@@ -420,7 +448,7 @@ class ProcessFeedForward(_SharedFeedForward):
     """The policy in a spawned process, talking through shared memory."""
 
     def __init__(self, spec: PolicySpec, nq: int) -> None:
-        super().__init__(nq, spec.horizon)
+        super().__init__(nq, spec.horizon, spec.name)
         self.spec = spec
         self._ctx = mp.get_context("spawn")
         self._proc: Any = None
@@ -451,10 +479,16 @@ class ProcessFeedForward(_SharedFeedForward):
         self._proc.start()
         self._bind(np.frombuffer(raw_in, dtype=np.float64), np.frombuffer(raw_out, np.float64))
         try:
-            self._wait_ready(status_q, timeout, self._proc.is_alive)
+            self._wait_ready(status_q, timeout, self._proc.is_alive, self._exit_text)
         except BaseException:
             self.close()
             raise
+
+    def _exit_text(self) -> str:
+        code = None if self._proc is None else self._proc.exitcode
+        if code is None:
+            return "no exit status"
+        return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
 
     @property
     def pid(self) -> int | None:
@@ -529,7 +563,7 @@ class ThreadFeedForward(_SharedFeedForward):
         policy: Any = None,
         switch_interval: float = 2e-4,
     ) -> None:
-        super().__init__(nq, spec.horizon)
+        super().__init__(nq, spec.horizon, spec.name)
         self.spec = spec
         self._policy = policy
         self._switch = switch_interval
@@ -594,7 +628,9 @@ class InlineFeedForward:
             self._worker.warm_up(np.asarray(q0, dtype=float), self.spec.horizon)
         except Exception as exc:
             self._error = traceback.format_exc()
-            raise FeedForwardError(f"the policy failed to start: {exc}") from exc
+            raise FeedForwardError(
+                f"the policy {self.spec.name!r} failed to start: {_summary(exc)}", self._error
+            ) from None
 
     def publish(self, sample: Sample) -> None:
         self._pending = self._worker(sample)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.deploy.feedforward import FeedForward, FFResult, Sample
 from cadelac.deploy.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.deploy.reference import DeployReference
@@ -50,40 +51,64 @@ APPROACH_KD = (30.0, 30.0, 30.0, 30.0, 5.0, 4.0, 1.5)  # [N·m·s/rad]
 # armature (the sim backend) is unstable for kd > ~13 on the wrist (kd dt / I_7 < 2).
 
 
+MAX_KP = 1000.0  # [N·m/rad]: above Franka's own joint-impedance examples (600)
+MAX_KD = 100.0  # [N·m·s/rad]
+MAX_APPROACH_SPEED = 1.0  # [rad/s]: the move to the start is never a fast motion
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Settings of the deploy loop.
 
+    Every field is checked finite and in its range at construction
+    (:func:`~cadelac.config.check_fields`), then the gain vectors for equal lengths.
+
     Attributes:
-        kp, kd: feedback gains of the law during tracking (paper, Appendix B).
-        mpc_dt: feed-forward sample period [s], a multiple of the robot's 1 ms cycle.
-        horizon: MPC horizon N.
-        approach_speed: peak joint speed of the move to the start [rad/s].
-        approach_min_time: shortest move to the start [s].
-        approach_kp, approach_kd: gains of the move to the start.
-        settle_time: hold at the start with the MPC running before tracking [s].
+        kp, kd: feedback gains of the law during tracking (paper, Appendix B), each in
+            [0, 1000] N·m/rad and [0, 100] N·m·s/rad.
+        mpc_dt: feed-forward sample period [s], in (0, 0.1], a multiple of the robot's 1 ms
+            cycle (checked against the backend's period before anything connects).
+        horizon: MPC horizon N, in [1, 200].
+        approach_speed: peak joint speed of the move to the start [rad/s], in (0, 1].
+        approach_min_time: shortest move to the start [s], in [0, 60].
+        approach_kp, approach_kd: gains of the move to the start (same ranges as kp, kd).
+        settle_time: hold at the start with the MPC running before tracking [s], in [0, 60].
         safety: clamp, rate limit, guards and watchdog.
     """
 
-    kp: tuple[float, ...] = PAPER_KP
-    kd: tuple[float, ...] = PAPER_KD
-    mpc_dt: float = 0.02
-    horizon: int = 12
-    approach_speed: float = 0.3
-    approach_min_time: float = 1.0
-    approach_kp: tuple[float, ...] = APPROACH_KP
-    approach_kd: tuple[float, ...] = APPROACH_KD
-    settle_time: float = 0.5
+    kp: tuple[float, ...] = bounded(PAPER_KP, ge=0.0, le=MAX_KP)
+    kd: tuple[float, ...] = bounded(PAPER_KD, ge=0.0, le=MAX_KD)
+    mpc_dt: float = bounded(0.02, gt=0.0, le=0.1)
+    horizon: int = bounded(12, ge=1, le=200)
+    approach_speed: float = bounded(0.3, gt=0.0, le=MAX_APPROACH_SPEED)
+    approach_min_time: float = bounded(1.0, ge=0.0, le=60.0)
+    approach_kp: tuple[float, ...] = bounded(APPROACH_KP, ge=0.0, le=MAX_KP)
+    approach_kd: tuple[float, ...] = bounded(APPROACH_KD, ge=0.0, le=MAX_KD)
+    settle_time: float = bounded(0.5, ge=0.0, le=60.0)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:
-        if not self.mpc_dt > 0 or self.horizon < 1:
-            raise ConfigError("mpc_dt must be > 0 and horizon >= 1")
-        if not self.approach_speed > 0 or self.approach_min_time < 0 or self.settle_time < 0:
-            raise ConfigError("approach_speed must be > 0; approach_min_time, settle_time >= 0")
-        for name in ("kp", "kd", "approach_kp", "approach_kd"):
-            if any(v < 0 for v in getattr(self, name)):
-                raise ConfigError(f"{name} must be >= 0")
+        check_fields(self)
+        sizes = {n: len(getattr(self, n)) for n in ("kp", "kd", "approach_kp", "approach_kd")}
+        if len(set(sizes.values())) != 1 or not self.kp:
+            raise ConfigError(
+                "kp, kd, approach_kp and approach_kd need one value per joint each, got "
+                + ", ".join(f"{n}: {k}" for n, k in sizes.items())
+            )
+
+    def check_for(self, nq: int, period: float) -> int:
+        """The MPC stride ``mpc_dt / period``; refuses gains of the wrong size for ``nq``
+        joints and an ``mpc_dt`` that is not a whole number of robot cycles."""
+        if len(self.kp) != nq:
+            raise ConfigError(f"kp, kd and the approach gains need {nq} values, got {len(self.kp)}")
+        if len(self.safety.stop_damping) < nq:
+            raise ConfigError(
+                f"stop_damping needs {nq} values, got {len(self.safety.stop_damping)}"
+            )
+        stride = round(self.mpc_dt / period)
+        if stride < 1 or abs(stride * period - self.mpc_dt) > 1e-9:
+            raise ConfigError(f"mpc_dt {self.mpc_dt} s is not a multiple of the {period} s cycle")
+        return stride
 
 
 @dataclass
@@ -194,10 +219,8 @@ def run_loop(
     events (simulated backends attach the payload; a real robot cannot).
     """
     P = robot.period
-    stride = round(config.mpc_dt / P)
-    if stride < 1 or abs(stride * P - config.mpc_dt) > 1e-9:
-        raise ConfigError(f"mpc_dt {config.mpc_dt} s is not a multiple of the {P} s cycle")
     nq, N = nominal.nq, config.horizon
+    stride = config.check_for(nq, P)
     limits = SafetyLimits.for_robot(nominal.spec, config.safety)
     guard = StateGuard(limits)
     watchdog = Watchdog(config.safety.stale_after, config.safety.decay_time)

@@ -15,6 +15,7 @@ at rest (clamped), so a file that starts at rest is tracked from rest.
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -66,6 +67,7 @@ class DeployReference:
     env_id: int = 0
     traj_id: int = 0
     seed: int = 0
+    time_scale: float = 1.0  # how many times slower than the source it is played
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.reference.evaluate(t)
@@ -162,14 +164,34 @@ def load_reference(
     )
 
 
+def needed_time_scale(peak_ratio: float, time_scale: float = 1.0) -> float:
+    """The smallest ``--time-scale`` (two decimals, rounded up) that brings a reference played
+    at ``time_scale`` with peak ``max_j max_t |qd_j| / qd_max_j = peak_ratio`` within the
+    guard: velocities scale as ``1 / s``, so ``s >= time_scale * peak_ratio``.
+
+    A 0.1 % allowance covers peaks between the 1 ms check samples, which move when the
+    reference is stretched.
+    """
+    return math.ceil(time_scale * peak_ratio * 1.001 * 100.0 - 1e-9) / 100.0
+
+
 def check_reference(
     ref: DeployReference, limits: SafetyLimits, *, dt: float = 1e-3, tail: float = 0.0
 ) -> None:
-    """Refuse a reference that leaves the guarded position range or the velocity limits."""
+    """Refuse a reference that leaves the guarded position range or the velocity limits.
+
+    Sampled every ``dt`` over ``[0, duration + tail]``. The tests are written as "inside"
+    and negated, so a non-finite sample is refused, never passed. A reference that is too
+    fast is refused with the ``--time-scale`` that would make it admissible
+    (:func:`needed_time_scale`); the guard acts on the measured speed, which overshoots the
+    reference while tracking, so that is a lower bound.
+    """
     t = np.arange(0.0, ref.duration + tail + 1e-12, dt)
     q, qd, _ = ref.evaluate(t)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        raise ConfigError(f"reference {ref.name}: non-finite positions or velocities")
     lo, hi = limits.q_lo, limits.q_hi
-    for name, bad in (("below", q < lo), ("above", q > hi)):
+    for name, bad in (("below", ~(q >= lo)), ("above", ~(q <= hi))):
         if np.any(bad):
             i, j = np.argwhere(bad)[0]
             bound = lo[j] if name == "below" else hi[j]
@@ -177,10 +199,12 @@ def check_reference(
                 f"reference {ref.name}: joint {j + 1} goes {name} the guarded limit "
                 f"({q[i, j]:+.3f} vs {bound:+.3f} rad at t = {t[i]:.3f} s)"
             )
-    fast = np.abs(qd) > limits.qd_max
-    if np.any(fast):
-        i, j = np.argwhere(fast)[0]
+    ratio = np.abs(qd) / limits.qd_max
+    if np.any(~(ratio <= 1.0)):
+        i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        need = needed_time_scale(float(ratio[i, j]), ref.time_scale)
         raise ConfigError(
             f"reference {ref.name}: joint {j + 1} needs {qd[i, j]:+.3f} rad/s at t = {t[i]:.3f} s, "
-            f"above the guarded {limits.qd_max[j]:.3f} rad/s"
+            f"above the guarded {limits.qd_max[j]:.3f} rad/s; play it slower with "
+            f"--time-scale {need:g} or more"
         )

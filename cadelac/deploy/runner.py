@@ -9,8 +9,10 @@ the 1 kHz loop and write the logs (:mod:`cadelac.deploy.logs`).
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import os
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -18,8 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from cadelac import __version__
+from cadelac.config import bounded, check_fields, coerce, to_plain
 from cadelac.deploy.feedforward import PolicySpec, make_feedforward
 from cadelac.deploy.logs import episode_record, loop_record, loop_timing
 from cadelac.deploy.loop import LoopConfig, LoopResult, run_loop
@@ -48,9 +52,19 @@ class DeployAborted(CadelacError):
     """The operator declined, or the deploy stopped before completing the reference."""
 
 
+MAX_DURATION = 3600.0  # [s] of reference per deploy
+MAX_TIME_SCALE = 100.0
+MAX_PAYLOAD_MASS = 10.0  # [kg]: beyond any Franka's rated 3 kg, room for sim experiments
+MAX_PAYLOAD_COM = 0.5  # [m] from the flange, per axis
+RESULT_FILES = (RESULTS_FILE, SUMMARY_FILE, "episodes.h5", "loop.h5")
+
+
 @dataclass(frozen=True)
 class DeployConfig:
     """One deploy.
+
+    Every field is checked at construction (:func:`~cadelac.config.check_fields`: types,
+    finite numbers, ranges), then the robot URL, the feed-forward mode and the payload.
 
     Attributes:
         robot: ``sim``, ``mock``, ``pylibfranka://HOST``, ``franky://HOST``, ``panda-py://HOST``.
@@ -59,18 +73,20 @@ class DeployConfig:
         arm: registered arm whose nominal model is used (default: from the backend / run).
         trained_on: the arm a run was trained for when its config does not record it.
         reference: scenario name or reference file.
-        episode: which episode of the scenario.
-        duration: seconds of the reference to track (default: all of it).
-        time_scale: play the reference this many times slower (>= 1 for first trials).
-        seed: scenario seed.
+        episode: which episode of the scenario, in [0, 10000].
+        duration: seconds of the reference to track, in (0, 3600] (default: all of it).
+        time_scale: play the reference this many times slower, in [1, 100].
+        seed: scenario seed, in [0, 2³² - 1].
         feedforward: ``process``, ``thread`` or ``inline`` (default: inline for a
             non-real-time sim, else process).
         realtime: pace the sim backend to wall time.
-        payload: attached in the sim backend; recorded in the logs (default: the scenario's
-            payload for sim, none for a real robot unless given).
+        payload: ``(mass [kg], (x, y, z) [m])`` attached in the sim backend and recorded in
+            the logs, mass in [0, 10] kg, centre of mass within 0.5 m of the flange per axis
+            (default: the scenario's payload for sim, none for a real robot unless given).
         dry_run: connect and read the state only.
         loop: loop, gains and safety settings.
-        options: policy options.
+        options: policy options (checked against the controller's known ones before the
+            policy starts).
         factory: ``module:callable`` policy factory (overrides the registry).
     """
 
@@ -80,10 +96,10 @@ class DeployConfig:
     arm: str | None = None
     trained_on: str | None = None
     reference: str = "lemniscate"
-    episode: int = 0
-    duration: float | None = None
-    time_scale: float = 1.0
-    seed: int = 1
+    episode: int = bounded(0, ge=0, le=10_000)
+    duration: float | None = bounded(None, gt=0.0, le=MAX_DURATION)
+    time_scale: float = bounded(1.0, ge=1.0, le=MAX_TIME_SCALE)
+    seed: int = bounded(1, ge=0, le=2**32 - 1)
     feedforward: str | None = None
     realtime: bool = True
     payload: tuple[float, tuple[float, float, float]] | None = None
@@ -93,16 +109,37 @@ class DeployConfig:
     factory: str | None = None
 
     def __post_init__(self) -> None:
+        check_fields(self)
         parse_robot_url(self.robot)
-        if not self.time_scale >= 1.0:
-            raise ConfigError("time_scale must be >= 1 (deploy never speeds a reference up)")
-        if self.episode < 0:
-            raise ConfigError("episode must be >= 0")
         if self.feedforward not in (None, "process", "thread", "inline"):
-            raise ConfigError("feedforward must be process, thread or inline")
+            raise ConfigError(
+                f"feedforward must be process, thread or inline, got {self.feedforward!r}"
+            )
+        if self.payload is not None:
+            mass, com = self.payload
+            if not 0.0 <= mass <= MAX_PAYLOAD_MASS:
+                raise ConfigError(
+                    f"payload mass must be in [0, {MAX_PAYLOAD_MASS:g}] kg, got {mass:g}"
+                )
+            if any(abs(c) > MAX_PAYLOAD_COM for c in com):
+                raise ConfigError(
+                    f"payload centre of mass must lie within {MAX_PAYLOAD_COM:g} m of the flange "
+                    f"per axis, got {list(com)}"
+                )
+        if any(not isinstance(k, str) for k in self.options):
+            raise ConfigError("policy option names must be text")
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        """The config as plain JSON data (tuples as lists).
+
+        Raises:
+            ConfigError: a value (a policy option) that JSON cannot represent exactly.
+        """
+        plain = to_plain(self)
+        try:
+            return json.loads(json.dumps(plain, allow_nan=False))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"the deploy config cannot be saved as JSON: {exc}") from None
 
 
 @dataclass
@@ -111,6 +148,7 @@ class DeployOutput:
     summary: dict[str, Any]
     result: LoopResult | None
     state: RobotState | None = None
+    write_errors: list[str] = field(default_factory=list)  # logs that could not be written
 
 
 class _Scaled:
@@ -205,8 +243,170 @@ def _reference(config: DeployConfig, spec: Any) -> DeployReference:
                 dataclasses.replace(e, time=e.time * config.time_scale) for e in ref.events
             ),
             name=f"{ref.name}x{config.time_scale:g}",
+            time_scale=config.time_scale,
         )
     return ref
+
+
+# --------------------------------------------------------------------------- pre-flight
+
+
+def check_out_dir(out_dir: Path, *, force: bool) -> None:
+    """Refuse an output directory the logs could not be written to, before anything moves.
+
+    ``out_dir`` must be a directory or not exist yet; without ``force`` it must not hold a
+    previous deploy's results; it (or, when it does not exist yet, its nearest existing
+    parent) must accept a new file. That is tried, not inferred from permission bits (root,
+    ACLs, read-only mounts), and the probe is removed: nothing is left behind when the
+    deploy is then declined.
+
+    Raises:
+        RunDirError: a file in the way, existing results without ``force``, not writable.
+    """
+    if str(out_dir).strip() == "":
+        raise RunDirError("--out must be a directory path, got an empty one")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirError(f"--out {out_dir} is a file, not a directory; pass a directory")
+    if out_dir.is_dir() and not force:
+        held = [n for n in RESULT_FILES if (out_dir / n).exists()]
+        if held:
+            raise RunDirError(
+                f"{out_dir} already holds {', '.join(held)}; pass --force or another --out"
+            )
+    parent = out_dir.absolute()
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise RunDirError(f"cannot create {out_dir}: {parent} is a file, not a directory")
+    try:
+        probe = tempfile.mkdtemp(prefix=".cadelac-probe-", dir=parent)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise RunDirError(
+            f"cannot write the deploy logs to {out_dir}: {parent} is not writable "
+            f"({exc.strerror or exc})"
+        ) from None
+
+
+_MPC_CONTROLLERS = ("nominal", "ekf", "oracle", "cadelac")
+KNOWN_OPTIONS: dict[str, tuple[str, ...]] = {
+    # What cadelac.evaluate.mpc_policies.MPCPolicy and LQRPolicy read from their options.
+    "nominal": ("mpc",),
+    "ekf": ("mpc",),
+    "oracle": ("mpc",),
+    "cadelac": ("mpc", "z_cutoff_hz"),
+    "lqr": (),
+}
+
+
+def check_policy(config: DeployConfig) -> None:
+    """Refuse, before the policy starts, what would make its worker fail at start.
+
+    * an unknown controller name (the registry's list), a ``--factory`` that does not
+      import or is not callable;
+    * option keys the controller does not read (:data:`KNOWN_OPTIONS`; a factory may list
+      its own in an ``OPTIONS`` attribute, else its options are not checked);
+    * ``mpc``: a mapping of :class:`~cadelac.control.settings.MPCSettings` fields except
+      ``horizon`` and ``dt`` (the deploy's ``loop.horizon``/``loop.mpc_dt``), built here so
+      that a bad value is refused now;
+    * ``z_cutoff_hz``: finite, in (0, 1 / (2 mpc_dt)] (the context's low-pass below the MPC's
+      Nyquist rate);
+    * ``cadelac``: a ``--run`` directory with a best checkpoint.
+
+    Raises:
+        ConfigError, RunDirError: one line naming the problem and, for keys, the valid ones.
+    """
+    opts = config.options
+    known: tuple[str, ...] | None
+    if config.factory:
+        module, _, attr = config.factory.partition(":")
+        if not module or not attr:
+            raise ConfigError(f"policy factory must be 'module:callable', got {config.factory!r}")
+        try:
+            obj = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ConfigError(f"cannot load the policy factory {config.factory!r}: {exc}") from None
+        if not callable(obj):
+            raise ConfigError(f"policy factory {config.factory!r} is not callable")
+        names = getattr(obj, "OPTIONS", None)
+        known = None if names is None else tuple(names)
+    else:
+        from cadelac.evaluate.policy import available_policies
+
+        registered = available_policies()
+        if config.controller not in registered:
+            raise ConfigError(
+                f"unknown controller {config.controller!r}; available: {', '.join(registered)}"
+            )
+        known = KNOWN_OPTIONS.get(config.controller)
+    if known is not None:
+        unknown = [k for k in opts if k not in known]
+        if unknown:
+            raise ConfigError(
+                f"unknown --option {', '.join(map(repr, unknown))} for {config.controller}; "
+                f"valid: {', '.join(known) if known else 'none (it takes no options)'}"
+            )
+    if config.factory is None and config.controller in _MPC_CONTROLLERS:
+        _check_mpc_options(opts.get("mpc", {}), config.loop)
+        if "z_cutoff_hz" in opts:
+            nyquist = 0.5 / config.loop.mpc_dt
+            x = coerce(opts["z_cutoff_hz"], float, "--option z_cutoff_hz")
+            if not 0.0 < x <= nyquist:
+                raise ConfigError(f"--option z_cutoff_hz must be in (0, {nyquist:g}] Hz, got {x:g}")
+    if config.factory is None and config.controller == "cadelac":
+        if not config.run_dir:
+            raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+        from cadelac.io.rundir import RunDir
+
+        RunDir.open(config.run_dir).checkpoint_path("best")
+
+
+def _check_mpc_options(mpc: Any, loop: LoopConfig) -> None:
+    from cadelac.control.settings import MPCSettings
+
+    if not isinstance(mpc, Mapping):
+        raise ConfigError(
+            f"--option mpc must be a mapping of MPC settings, e.g. mpc={{r_weight: [...]}}, "
+            f"got {mpc!r}"
+        )
+    valid = [f.name for f in dataclasses.fields(MPCSettings) if f.name not in ("horizon", "dt")]
+    unknown = [str(k) for k in mpc if k not in valid]
+    if unknown:
+        raise ConfigError(
+            f"unknown --option mpc key {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
+            " (horizon and dt are the deploy loop's)"
+        )
+    try:
+        MPCSettings(horizon=loop.horizon, dt=loop.mpc_dt, **mpc)
+    except CadelacError as exc:
+        raise ConfigError(f"--option mpc: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--option mpc: invalid value ({exc})") from None
+
+
+def _log_attrs(config: DeployConfig, arm: str, spec: Any) -> DatasetAttrs:
+    """The logs' file attributes, built before the run: this is where a config that cannot
+    be stored (JSON) is refused, not after the motion."""
+    try:
+        yaml.safe_dump(to_plain(config))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"the deploy config cannot be saved as YAML: {exc}") from None
+    try:
+        return DatasetAttrs(
+            robot=arm,
+            dt=config.loop.mpc_dt,
+            joint_names=spec.joint_names,
+            config=config.to_dict(),
+            seed=config.seed,
+            kind="deploy-log",
+        )
+    except CadelacError as exc:
+        raise ConfigError(f"the deploy config cannot be stored with the logs: {exc}") from None
+
+
+# --------------------------------------------------------------------------- the deploy
 
 
 def deploy(
@@ -218,19 +418,30 @@ def deploy(
     robot: Robot | None = None,
     policy: Any = None,
     on_status: Callable[[str], None] | None = None,
+    raise_on_error: bool = True,
 ) -> DeployOutput:
     """Run one deploy; write its logs into ``out_dir`` (not for a dry run).
+
+    Everything that can be checked is checked before the policy starts and before anything
+    connects: the config (at construction), the arm and the run, the reference against the
+    guards, the output directory (:func:`check_out_dir`), that the config can be stored,
+    the controller and its options (:func:`check_policy`), the MPC period against the
+    backend's cycle, and the operator's confirmation for a robot that is not on loopback.
 
     Args:
         confirm: asked before commanding a robot that is not on loopback; the deploy aborts
             unless it returns True (None: refuse such robots).
         robot: an already built backend (tests), instead of one from ``config.robot``.
         policy: an already built policy (thread/inline feed-forward only).
+        raise_on_error: re-raise an exception that ended the loop (after the robot stopped
+            and the logs were written) and raise when the logs could not be written; with
+            False both are only reported in the output (``result.error``,
+            ``write_errors``), for a caller that shows them itself (the CLI).
 
     Raises:
-        DeployAborted: the operator declined; RunDirError, ConfigError: bad inputs.
-        The loop's stop reason is in the summary; an exception inside it is re-raised
-        after the robot stopped and the logs were written.
+        DeployAborted: the operator declined; RunDirError, ConfigError: bad inputs;
+        FeedForwardError: the policy failed to start (one line; the worker's traceback is
+        in its ``details``). The loop's stop reason is in the summary.
     """
     say = on_status or (lambda msg: None)
     url = parse_robot_url(config.robot)
@@ -253,9 +464,12 @@ def deploy(
         payload = ref.payload
     else:
         payload = NO_PAYLOAD
-    exists = out_dir is not None and (out_dir / RESULTS_FILE).exists()
-    if exists and not config.dry_run and not force:
-        raise RunDirError(f"{out_dir} already holds {RESULTS_FILE}; pass --force or another --out")
+    if not config.dry_run:
+        if out_dir is not None:
+            check_out_dir(out_dir, force=force)
+        attrs = _log_attrs(config, arm, spec)
+        if policy is None:  # a policy object handed in is already built
+            check_policy(config)
     if not config.dry_run and url.host and not is_loopback(url.host):
         question = (
             f"Command the {arm} at {url.host} ({url.backend}) with {config.controller} on "
@@ -290,6 +504,7 @@ def deploy(
         }
         return DeployOutput(None, summary, None, state)
 
+    config.loop.check_for(spec.nq, robot.period)
     pspec = PolicySpec(
         name=config.controller,
         robot=arm,
@@ -313,16 +528,37 @@ def deploy(
             wall = time.perf_counter() - start
     finally:
         ff.close()
+    write_errors: list[str] = []
     summary = _write(
-        out_dir, config, arm, trained, robot, ref, payload, nominal, result, wall, mode
+        out_dir,
+        attrs,
+        config,
+        arm,
+        trained,
+        robot,
+        ref,
+        payload,
+        nominal,
+        result,
+        wall,
+        mode,
+        write_errors,
     )
-    if result.error is not None:
-        raise result.error
-    return DeployOutput(out_dir, summary, result)
+    output = DeployOutput(out_dir, summary, result, write_errors=write_errors)
+    if raise_on_error:
+        if result.error is not None:
+            raise result.error
+        if write_errors:
+            raise RunDirError(
+                f"the deploy ended ({result.stop_reason}) but its logs were not all written: "
+                + "; ".join(write_errors)
+            )
+    return output
 
 
 def _write(
     out_dir: Path | None,
+    attrs: DatasetAttrs,
     config: DeployConfig,
     arm: str,
     trained: str | None,
@@ -333,28 +569,44 @@ def _write(
     result: LoopResult,
     wall: float,
     ff_mode: str,
+    errors: list[str],
 ) -> dict[str, Any]:
+    """The results summary; with ``out_dir`` also the logs, each written on its own so that
+    a failure of one (appended to ``errors``) loses neither the others nor the stop reason.
+    The JSON results come first: they hold the stop reason."""
     mode = f"deploy-{robot.backend}"
     spec = nominal.spec
     gc = robot.gravity_compensated
-    ep = episode_record(
-        result,
-        nominal,
-        payload,
-        gc,
-        policy=config.controller,
-        mode=mode,
-        env_id=ref.env_id,
-        traj_id=ref.traj_id,
-        seed=ref.seed,
+
+    def attempt(what: str, fn: Callable[[], Any]) -> Any:
+        try:
+            return fn()
+        except Exception as exc:  # a log that fails must not hide why the deploy stopped
+            errors.append(f"{what}: {type(exc).__name__}: {exc}")
+            return None
+
+    ep = attempt(
+        "episode record",
+        lambda: episode_record(
+            result,
+            nominal,
+            payload,
+            gc,
+            policy=config.controller,
+            mode=mode,
+            env_id=ref.env_id,
+            traj_id=ref.traj_id,
+            seed=ref.seed,
+        ),
     )
-    timing = loop_timing(result)
+    timing = attempt("loop timing", lambda: loop_timing(result)) or {}
     deploy_info = {
         "robot": robot.describe(),
         "backend": robot.backend,
         "arm": arm,
         "trained_on": trained,
         "reference": ref.name,
+        "time_scale": ref.time_scale,
         "duration_s": ref.duration,
         "feedforward": ff_mode,
         "payload_mass": payload.mass,
@@ -366,7 +618,11 @@ def _write(
         "safety": dataclasses.asdict(config.loop.safety),
     }
     deadline = config.loop.mpc_dt * 1e3
-    per_episode = [episode_metrics(ep, not result.completed)] if ep is not None else []
+    per_episode = (
+        attempt("episode metrics", lambda: [episode_metrics(ep, not result.completed)])
+        if ep is not None
+        else None
+    ) or []
     statuses: dict[str, int] = {}
     for st in result.statuses:
         if st:
@@ -382,9 +638,11 @@ def _write(
         "mode": mode,
         "robot": arm,
         "run_dir": config.run_dir,
-        "config": config.to_dict(),
+        "config": attrs.config,
         "joint_names": list(spec.joint_names),
-        "aggregate": aggregate(per_episode) if per_episode else {},
+        "aggregate": (attempt("aggregate", lambda: aggregate(per_episode)) or {})
+        if per_episode
+        else {},
         "timing_ms": {
             "total": timing_stats(total[np.isfinite(total)], deadline),
             "model": timing_stats(model[np.isfinite(model)], deadline),
@@ -397,28 +655,33 @@ def _write(
     }
     if out_dir is None:
         return summary
-    out_dir.mkdir(parents=True, exist_ok=True)
-    attrs = DatasetAttrs(
-        robot=arm,
-        dt=config.loop.mpc_dt,
-        joint_names=spec.joint_names,
-        config=config.to_dict(),
-        seed=config.seed,
-        kind="deploy-log",
-    )
+
+    def write_json() -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name, obj in ((RESULTS_FILE, summary), (SUMMARY_FILE, deploy_info)):
+            tmp = out_dir / (name + ".tmp")
+            tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+            os.replace(tmp, out_dir / name)
+
+    attempt(f"{out_dir / RESULTS_FILE}", write_json)
     if ep is not None:
-        write_log(out_dir / "episodes.h5", attrs, [ep], force=True)
-    lr = loop_record(
-        result, nominal, payload, gc, env_id=ref.env_id, traj_id=ref.traj_id, seed=ref.seed
+        attempt(
+            str(out_dir / "episodes.h5"),
+            lambda: write_log(out_dir / "episodes.h5", attrs, [ep], force=True),
+        )
+    lr = attempt(
+        "loop record",
+        lambda: loop_record(
+            result, nominal, payload, gc, env_id=ref.env_id, traj_id=ref.traj_id, seed=ref.seed
+        ),
     )
     if lr is not None:
-        write_log(
-            out_dir / "loop.h5", dataclasses.replace(attrs, dt=result.period), [lr], force=True
+        attempt(
+            str(out_dir / "loop.h5"),
+            lambda: write_log(
+                out_dir / "loop.h5", dataclasses.replace(attrs, dt=result.period), [lr], force=True
+            ),
         )
-    for name, obj in ((RESULTS_FILE, summary), (SUMMARY_FILE, deploy_info)):
-        tmp = out_dir / (name + ".tmp")
-        tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-        os.replace(tmp, out_dir / name)
     return summary
 
 

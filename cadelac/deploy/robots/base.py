@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cadelac.deploy.safety import SafetyConfig, ShapedTorque, TorqueShaper
-from cadelac.errors import CadelacError
+from cadelac.errors import CadelacError, ConfigError
 from cadelac.robot.spec import RobotSpec
 
 
@@ -77,7 +77,14 @@ class Robot(ABC):
     def __init__(self, spec: RobotSpec, safety: SafetyConfig | None = None) -> None:
         self.spec = spec
         self.safety = safety or SafetyConfig()
+        if not isinstance(self.safety, SafetyConfig):
+            raise ConfigError(f"safety settings must be a SafetyConfig, got {type(safety)}")
+        if len(self.safety.stop_damping) < spec.nq:
+            raise ConfigError(
+                f"stop_damping needs {spec.nq} values, got {len(self.safety.stop_damping)}"
+            )
         self.address = ""
+        # The shaper checks its own limits (finite, rate within libfranka's 1 N·m per cycle).
         self.shaper = TorqueShaper(
             spec.tau_limit * self.safety.torque_fraction, self.safety.torque_rate
         )
