@@ -44,6 +44,10 @@ T = TypeVar("T")
 _BOUND_KEY = "cadelac.bound"
 
 
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 @dataclass(frozen=True)
 class Bound:
     """An interval ``lo <(=) x <(=) hi``; ``None`` leaves a side open."""
@@ -61,9 +65,9 @@ class Bound:
     def describe(self) -> str:
         parts = []
         if self.lo is not None:
-            parts.append(f"{'>' if self.lo_strict else '>='} {self.lo:g}")
+            parts.append(f"{'>' if self.lo_strict else '>='} {_num(self.lo)}")
         if self.hi is not None:
-            parts.append(f"{'<' if self.hi_strict else '<='} {self.hi:g}")
+            parts.append(f"{'<' if self.hi_strict else '<='} {_num(self.hi)}")
         return " and ".join(parts)
 
 

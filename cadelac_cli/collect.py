@@ -17,6 +17,8 @@ from rich.progress import (
 from rich.table import Table
 
 from cadelac.collect import CollectConfig, CollectSummary, EnvResult, collect
+from cadelac.errors import ConfigError
+from cadelac.io.paths import check_output_file
 from cadelac_cli.common import cli_errors, console, load_yaml_config
 
 
@@ -84,6 +86,9 @@ def collect_command(
             "include_unloaded": False if no_unloaded else None,
         }
         cfg = build_config(load_yaml_config(config), flags)
+        check_output_file(out)
+        if workers is not None and not 1 <= workers <= 1024:
+            raise ConfigError(f"--workers must be >= 1 and <= 1024, got {workers}")
         progress = Progress(
             TextColumn("[bold]collect"),
             BarColumn(),

@@ -10,6 +10,7 @@ from rich.markup import escape
 from rich.table import Table as RichTable
 
 from cadelac.compare import compare
+from cadelac.io.paths import check_output_dir
 from cadelac_cli.common import cli_errors, console
 
 
@@ -20,7 +21,7 @@ def compare_command(
 ) -> None:
     """Tables (Markdown, CSV, console) and figures comparing controllers per scenario."""
     with cli_errors():
-        tables, report = compare(dirs, out, figures=figures)
+        tables, report = compare(dirs, check_output_dir(out), figures=figures)
         for scn, tabs in tables.items():
             for t in tabs:
                 rt = RichTable(

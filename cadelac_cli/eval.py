@@ -7,14 +7,15 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-import yaml
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from cadelac.config import from_mapping, parse_value, to_plain
 from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
+from cadelac.io.paths import check_output_dir
 from cadelac_cli.common import cli_errors, console
 
 
@@ -71,13 +72,11 @@ def parse_mpc_options(items: list[str]) -> dict[str, Any]:
             raise ConfigError(f"--mpc expects KEY=VALUE, got {item!r}")
         if key not in known:
             raise ConfigError(f"unknown MPC setting {key!r}; known: {', '.join(sorted(known))}")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--mpc {key}: cannot parse {raw!r}: {e}") from e
+        value = parse_value(raw, f"--mpc {key}")
         out[key] = tuple(value) if isinstance(value, list) else value
-    MPCSettings(**out)  # validates the values (raises ConfigError)
-    return out
+    settings = from_mapping(MPCSettings, out, "mpc")  # validates (raises ConfigError)
+    # The checked, normalised values (``"0.5"`` -> 0.5), as plain data for the results file.
+    return {k: to_plain(getattr(settings, k)) for k in out}
 
 
 def eval_command(
@@ -116,7 +115,9 @@ def eval_command(
             options=options,
         )
         check_eval_seed(cfg)
-        out_dir = out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}"
+        out_dir = check_output_dir(out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}")
+        if not 1 <= workers <= 1024:
+            raise ConfigError(f"--workers must be >= 1 and <= 1024, got {workers}")
         progress = Progress(
             TextColumn(f"[bold]eval {controller}/{scenario}"),
             BarColumn(),

@@ -13,16 +13,25 @@ app = typer.Typer(
 )
 
 
-@app.callback()
-def main(
-    version: bool = typer.Option(False, "--version", help="Print the version and exit."),
-) -> None:
-    """Collect data, train, evaluate, compare and deploy CaDeLaC controllers."""
-    if version:
+def _print_version(value: bool) -> None:
+    if value:
         from cadelac import __version__
 
-        typer.echo(__version__)
+        typer.echo(f"cadelac {__version__}")
         raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        help="Print the version and exit.",
+        is_eager=True,
+        callback=_print_version,
+    ),
+) -> None:
+    """Collect data, train, evaluate, compare and deploy CaDeLaC controllers."""
 
 
 def _register() -> None:
@@ -30,13 +39,7 @@ def _register() -> None:
     import importlib
 
     for name in ("collect", "train", "eval", "compare", "deploy", "demo"):
-        try:
-            module = importlib.import_module(f"cadelac_cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"cadelac_cli.{name}":
-                continue  # command not built yet
-            raise
-        module.register(app)
+        importlib.import_module(f"cadelac_cli.{name}").register(app)
 
 
 _register()

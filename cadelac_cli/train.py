@@ -9,6 +9,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from cadelac.io.paths import check_output_dir
 from cadelac.train import TrainResult, train_from_cli
 from cadelac.training import EpochStats
 from cadelac_cli.common import cli_errors, console, err_console, load_yaml_config
@@ -96,6 +97,8 @@ def train_command(
     """Train the context-aware residual DeLaN (encoder + DeLaN jointly, Algorithm 1)."""
     with cli_errors():
         overrides = load_yaml_config(config)
+        if not resume:
+            check_output_dir(run, "--run")
         bar = RichTrainProgress() if progress else None
         try:
             result = train_from_cli(data, run, preset, epochs, overrides, resume, callbacks=bar)

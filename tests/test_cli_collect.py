@@ -39,11 +39,21 @@ def listing(d: Path) -> set[str]:
 @pytest.mark.parametrize(
     ("yaml_text", "flags", "message"),
     [
-        ("mass_range: [-1, 2]\n", [], "mass must be >= 0"),
+        ("mass_range: [-1, 2]\n", [], "mass_range[0] must be >= 0"),
         ("mass_range: [3, 1]\n", [], "mass_range is inverted"),
         ("com_range: [0.3, -0.3]\n", [], "com_range is inverted"),
-        ("envz: 3\n", [], "unknown collect config keys: envz"),
-        ("sim:\n  dt: 0.1\n", [], "unknown keys in 'sim'"),
+        ("envz: 3\n", [], "unknown key 'envz' in collect; valid: robot, envs"),
+        ("sim:\n  dt: 0.1\n", [], "unknown key 'dt' in collect.sim"),
+        ("envs: 1.5\n", [], "collect.envs must be an integer, got 1.5"),
+        ("excitation: {max_tries: 0}\n", [], "collect.excitation.max_tries must be >= 1"),
+        ('include_unloaded: "no"\n', [], "include_unloaded must be true or false, got 'no'"),
+        ("sim: {q_noise_std: .nan}\n", [], "sim.q_noise_std must be a finite number, got NaN"),
+        ("sim: 3\n", [], "collect.sim must be a mapping"),
+        ("", ["--duration", "inf"], "duration must be a finite number, got inf"),
+        ("", ["--duration", "nan"], "duration must be a finite number, got NaN"),
+        ("", ["--envs", "1000000000000"], "envs must be >= 0 and <= 100000"),
+        ("", ["--seed", "-1"], "seed must be >= 0, got -1"),
+        ("", ["--envs", "5000", "--trajs", "10000"], "more than the 200,000,000"),
         ("", ["--duration", "0"], "duration must be > 0"),
         ("", ["--robot", "no-such-arm"], "unknown robot 'no-such-arm'"),
         ("", ["--trajs", "0"], "trajs must be >= 1"),
@@ -69,13 +79,33 @@ def test_missing_config_file(tmp_path: Path) -> None:
     assert "does not exist" in result.output
 
 
-@pytest.mark.parametrize("parent", ["missing", "a_file"])
-def test_bad_output_directory(tmp_path: Path, parent: str) -> None:
+@pytest.mark.parametrize(
+    ("parent", "message"),
+    [("missing", "output directory {p} does not exist"), ("a_file", "{p} is a file, not a dir")],
+)
+def test_bad_output_directory(tmp_path: Path, parent: str, message: str) -> None:
     (tmp_path / "a_file").write_text("")
     result = invoke("--out", str(tmp_path / parent / "d.h5"), "--envs", "1", *TINY)
     assert result.exit_code == 2, result.output
-    assert f"output directory {tmp_path / parent}" in result.output
+    assert message.format(p=tmp_path / parent) in result.output
     assert listing(tmp_path) == {"a_file"}
+
+
+@pytest.mark.parametrize("out", ["", ".", "{tmp}"])
+def test_output_must_be_a_file(tmp_path: Path, out: str) -> None:
+    result = invoke("--out", out.format(tmp=tmp_path), "--envs", "1", *TINY)
+    assert result.exit_code == 2, result.output
+    assert "--out" in result.output
+    assert "Traceback" not in result.output
+    assert listing(tmp_path) == set()
+
+
+def test_output_in_proc_is_refused_before_work(tmp_path: Path) -> None:
+    # /proc takes no new files, not even from root: a real unwritable place on any Linux.
+    result = invoke("--out", "/proc/cadelac-test/d.h5", "--envs", "1", *TINY)
+    assert result.exit_code == 2, result.output
+    assert "cannot create it in /proc" in result.output
+    assert "Traceback" not in result.output
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root can write into a read-only directory")

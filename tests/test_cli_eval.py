@@ -74,8 +74,30 @@ def test_robot_mode(tmp_path: Path) -> None:
         (["--controller", "pid"], "unknown controller 'pid'; available: cadelac, ekf, lqr"),
         (["--controller", "lqr", "--scenario", "spiral"], "unknown scenario 'spiral'"),
         (["--controller", "lqr", "--mode", "hybrid"], "mode must be 'direct' or 'robot'"),
-        (["--controller", "lqr", "--envs", "0"], "envs and trajs must be >= 1"),
-        (["--controller", "lqr", "--duration", "-1"], "duration must be > 0 s"),
+        (["--controller", "lqr", "--envs", "0"], "envs must be >= 1"),
+        (["--controller", "lqr", "--trajs", "100000"], "trajs must be >= 1 and <= 10000"),
+        (["--controller", "lqr", "--duration", "-1"], "duration must be > 0"),
+        (["--controller", "lqr", "--duration", "nan"], "duration must be a finite number, got NaN"),
+        (["--controller", "lqr", "--duration", "inf"], "duration must be a finite number, got inf"),
+        (["--controller", "lqr", "--seed", "-1"], "seed must be >= 0, got -1"),
+        (["--controller", "lqr", "--workers", "0"], "--workers must be >= 1"),
+        (["--controller", "lqr", "--out", "/proc/cadelac-test"], "cannot create it in /proc"),
+        (
+            ["--controller", "nominal", "--mpc", "residual_inertia_scale=abc"],
+            "mpc.residual_inertia_scale must be a finite number, got the text 'abc'",
+        ),
+        (
+            ["--controller", "nominal", "--mpc", "residual_inertia_scale=.nan"],
+            "mpc.residual_inertia_scale must be a finite number, got NaN",
+        ),
+        (
+            ["--controller", "nominal", "--mpc", "fallback_kp=[1, 2]"],
+            "mpc: fallback_kp has 2 entries, expected 7",
+        ),
+        (
+            ["--controller", "nominal", "--mpc", "qp_max_iter=1.5"],
+            "mpc.qp_max_iter must be an integer, got 1.5",
+        ),
         (["--controller", "cadelac"], "the cadelac controller needs --run DIR"),
         (
             ["--controller", "nominal", "--mpc", "horizon_len=3"],
@@ -84,13 +106,15 @@ def test_robot_mode(tmp_path: Path) -> None:
         (["--controller", "nominal", "--mpc", "qp_mode"], "--mpc expects KEY=VALUE"),
         (
             ["--controller", "nominal", "--mpc", "residual_projection=maybe"],
-            "residual_projection must be none|flange",
+            "mpc.residual_projection must be one of 'none', 'flange', got 'maybe'",
         ),
     ],
 )
 def test_user_errors_exit_2_with_a_message(flags: list[str], message: str, tmp_path: Path) -> None:
     out = tmp_path / "ev"
-    r = invoke(*TINY, *flags, "--out", str(out))  # the last of a repeated option wins
+    if "--out" not in flags:
+        flags = [*flags, "--out", str(out)]
+    r = invoke(*TINY, *flags)  # the last of a repeated option wins
     assert r.exit_code == 2, r.output
     assert message in r.output
     assert "Traceback" not in r.output

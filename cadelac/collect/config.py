@@ -12,10 +12,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cadelac.collect.lqr import LQRConfig
+from cadelac.config import bounded, check_fields, from_mapping
 from cadelac.errors import ConfigError
 from cadelac.robot.spec import available_robots
 from cadelac.sim.world import SimConfig
 from cadelac.trajectories.excitation import ExcitationConfig
+
+# Upper bounds that keep a typo (``--envs 1000000000``) from starting a run that never ends;
+# each is ~1000x the paper's setting.
+MAX_ENVS = 100_000
+MAX_TRAJS = 10_000
+MAX_DURATION = 3600.0  # [s]
+MAX_SAMPLES = 200_000_000
 
 
 @dataclass(frozen=True)
@@ -36,45 +44,41 @@ class CollectConfig:
     """
 
     robot: str = "panda"
-    envs: int = 100
+    envs: int = bounded(100, ge=0, le=MAX_ENVS)
     include_unloaded: bool = True
-    trajs: int = 20
-    duration: float = 10.0
-    seed: int = 0
-    mass_range: tuple[float, float] = (0.0, 4.0)
-    com_range: tuple[float, float] = (-0.3, 0.3)
-    val_fraction: float = 0.1
+    trajs: int = bounded(20, ge=1, le=MAX_TRAJS)
+    duration: float = bounded(10.0, gt=0.0, le=MAX_DURATION)
+    seed: int = bounded(0, ge=0)
+    mass_range: tuple[float, float] = bounded((0.0, 4.0), ge=0.0, le=50.0)
+    com_range: tuple[float, float] = bounded((-0.3, 0.3), ge=-1.0, le=1.0)
+    val_fraction: float = bounded(0.1, ge=0.0, lt=1.0)
     sim: SimConfig = field(default_factory=SimConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     lqr: LQRConfig = field(default_factory=LQRConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.robot not in available_robots():
             raise ConfigError(
                 f"unknown robot {self.robot!r}; available: {', '.join(available_robots())}"
             )
-        if self.envs < 0 or (self.envs == 0 and not self.include_unloaded):
+        if self.envs == 0 and not self.include_unloaded:
             raise ConfigError("envs must be >= 1 (or 0 with the unloaded environment)")
-        if self.trajs < 1:
-            raise ConfigError(f"trajs must be >= 1, got {self.trajs}")
-        if not self.duration > 0:
-            raise ConfigError(f"duration must be > 0 s, got {self.duration}")
         if self.samples_per_episode < 2:
             raise ConfigError(
                 f"duration {self.duration} s holds fewer than 2 samples at "
                 f"dt = {self.sim.control_dt} s"
             )
-        if self.seed < 0:
-            raise ConfigError("seed must be >= 0")
-        lo, hi = self.mass_range
-        if lo < 0:
-            raise ConfigError(f"payload mass must be >= 0 kg, got mass_range {self.mass_range}")
-        if lo > hi:
+        if self.mass_range[0] > self.mass_range[1]:
             raise ConfigError(f"mass_range is inverted: {self.mass_range}")
         if self.com_range[0] > self.com_range[1]:
             raise ConfigError(f"com_range is inverted: {self.com_range}")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError("val_fraction must be in [0, 1)")
+        if self.total_samples > MAX_SAMPLES:
+            raise ConfigError(
+                f"{len(self.env_ids)} environments × {self.trajs} trajectories × "
+                f"{self.samples_per_episode} samples = {self.total_samples:,} samples, more "
+                f"than the {MAX_SAMPLES:,} a collection may hold (the paper's is 1.01 M)"
+            )
 
     @property
     def samples_per_episode(self) -> int:
@@ -96,33 +100,4 @@ class CollectConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CollectConfig:
         """Build and validate from nested plain data (YAML/JSON); unknown keys are refused."""
-        data = dict(data)
-        subs = {"sim": SimConfig, "excitation": ExcitationConfig, "lqr": LQRConfig}
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown collect config keys: {', '.join(sorted(unknown))}")
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key in subs:
-                sub_cls = subs[key]
-                if isinstance(value, sub_cls):
-                    kwargs[key] = value
-                    continue
-                if not isinstance(value, dict):
-                    raise ConfigError(f"collect config '{key}' must be a mapping")
-                sub_known = {f.name for f in dataclasses.fields(sub_cls)}
-                bad = set(value) - sub_known
-                if bad:
-                    raise ConfigError(f"unknown keys in '{key}': {', '.join(sorted(bad))}")
-                kwargs[key] = sub_cls(**{k: _tuple(v) for k, v in value.items()})
-            else:
-                kwargs[key] = _tuple(value)
-        try:
-            return cls(**kwargs)
-        except TypeError as exc:
-            raise ConfigError(f"invalid collect config: {exc}") from None
-
-
-def _tuple(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list) else v
+        return from_mapping(cls, data, "collect")

@@ -36,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import solve_discrete_are
 
-from cadelac.errors import ConfigError
+from cadelac.config import bounded, check_fields
 from cadelac.robot.nominal import NominalModel
 
 
@@ -44,18 +44,15 @@ from cadelac.robot.nominal import NominalModel
 class LQRConfig:
     """Weights of the data-collection LQR (paper: 100, 0.05)."""
 
-    velocity_weight: float = 100.0  # on e_qd [(rad/s)^-2]
-    position_weight: float = 1.0e4  # on e_q [rad^-2]
-    r_weight: float = 0.05  # on the virtual acceleration [(rad/s²)^-2]
+    velocity_weight: float = bounded(100.0, gt=0.0)  # on e_qd [(rad/s)^-2]
+    position_weight: float = bounded(1.0e4, gt=0.0)  # on e_q [rad^-2]
+    r_weight: float = bounded(0.05, gt=0.0)  # on the virtual acceleration [(rad/s²)^-2]
     # [kg·m²]; None: 1.5x the smallest inertia diagonal at the home pose (Panda: 0.01, joint
     # 7's 0.0067; FR3: 0.003, joint 7's 0.002). Above ~3x the unloaded loop goes unstable.
-    inertia_floor: float | None = None
+    inertia_floor: float | None = bounded(None, ge=0.0, le=100.0)
 
     def __post_init__(self) -> None:
-        if not (self.velocity_weight > 0 and self.position_weight > 0 and self.r_weight > 0):
-            raise ConfigError("LQR weights must be > 0")
-        if self.inertia_floor is not None and self.inertia_floor < 0:
-            raise ConfigError("LQR inertia_floor must be >= 0 kg·m²")
+        check_fields(self)
 
 
 def lqr_gain(nq: int, dt: float, config: LQRConfig) -> np.ndarray:

@@ -33,7 +33,8 @@ from typing import NamedTuple
 
 import casadi as ca
 
-from cadelac.errors import CadelacError, ConfigError
+from cadelac.config import bounded, check_fields
+from cadelac.errors import CadelacError
 
 try:
     import fcntl
@@ -61,12 +62,11 @@ class BuildOptions:
     compile: bool = True
     flags: tuple[str, ...] = ("-O2", "-march=native")
     compiler: str = "gcc"
-    threads: int = 1
+    threads: int = bounded(1, ge=1, le=256)
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
-        if self.threads < 1:
-            raise ConfigError(f"threads must be >= 1, got {self.threads}")
+        check_fields(self)
 
     def resolved_cache_dir(self) -> Path:
         if self.cache_dir is not None:

@@ -15,6 +15,7 @@ from typing import Literal
 
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.control.compiled import BuildOptions
 from cadelac.errors import ConfigError
 
@@ -100,34 +101,29 @@ class MPCSettings:
         build: how model code is generated and compiled.
     """
 
-    horizon: int = 12
-    dt: float = 0.02
-    q_weight_velocity: tuple[float, ...] = PAPER_Q_VELOCITY
-    q_weight_position: tuple[float, ...] = PAPER_Q_POSITION
-    r_weight: tuple[float, ...] = PAPER_R
-    tau_max: tuple[float, ...] | None = None
+    horizon: int = bounded(12, ge=1, le=500)
+    dt: float = bounded(0.02, gt=0.0, le=1.0)
+    q_weight_velocity: tuple[float, ...] = bounded(PAPER_Q_VELOCITY, gt=0.0, le=1e12)
+    q_weight_position: tuple[float, ...] = bounded(PAPER_Q_POSITION, gt=0.0, le=1e12)
+    r_weight: tuple[float, ...] = bounded(PAPER_R, gt=0.0, le=1e12)
+    tau_max: tuple[float, ...] | None = bounded(None, gt=0.0, le=1e4)
     torque_cost: TorqueCost = "feedforward"
-    integrator_steps: int = 1
+    integrator_steps: int = bounded(1, ge=1, le=100)
     residual_sensitivity: ResidualSensitivity = "frozen"
-    residual_jacobian_stride: int | None = None
+    residual_jacobian_stride: int | None = bounded(None, ge=1, le=500)
     residual_weights: ResidualWeights = "parameter"
-    residual_inertia_scale: float = 1.0
+    residual_inertia_scale: float = bounded(1.0, ge=0.0, le=1.0)
     residual_projection: ResidualProjection = "flange"
-    first_iterations: int = 3
+    first_iterations: int = bounded(3, ge=1, le=1000)
     qp_mode: str = "speed"
-    qp_max_iter: int = 50
-    qp_tol: float | None = None
-    fallback_kp: tuple[float, ...] = PAPER_KP
-    fallback_kd: tuple[float, ...] = PAPER_KD
+    qp_max_iter: int = bounded(50, ge=1, le=100_000)
+    qp_tol: float | None = bounded(None, gt=0.0, le=1.0)
+    fallback_kp: tuple[float, ...] = bounded(PAPER_KP, ge=0.0, le=1e5)
+    fallback_kd: tuple[float, ...] = bounded(PAPER_KD, ge=0.0, le=1e4)
     build: BuildOptions = field(default_factory=BuildOptions)
 
     def __post_init__(self) -> None:
-        if self.horizon < 1:
-            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ConfigError(f"dt must be > 0 s, got {self.dt}")
-        if self.integrator_steps < 1 or self.first_iterations < 1 or self.qp_max_iter < 1:
-            raise ConfigError("integrator_steps, first_iterations and qp_max_iter must be >= 1")
+        check_fields(self)
         if self.torque_cost not in ("absolute", "feedforward"):
             raise ConfigError(
                 f"torque_cost must be 'absolute' or 'feedforward': {self.torque_cost}"
@@ -135,13 +131,6 @@ class MPCSettings:
         if self.residual_sensitivity not in ("exact", "frozen"):
             raise ConfigError(
                 f"residual_sensitivity must be exact|frozen: {self.residual_sensitivity}"
-            )
-        stride = self.residual_jacobian_stride
-        if stride is not None and not (isinstance(stride, int) and stride >= 1):
-            raise ConfigError(f"residual_jacobian_stride must be None or an integer >= 1: {stride}")
-        if not 0.0 <= float(self.residual_inertia_scale) <= 1.0:
-            raise ConfigError(
-                f"residual_inertia_scale must be in [0, 1], got {self.residual_inertia_scale}"
             )
         if self.residual_projection not in ("none", "flange"):
             raise ConfigError(
@@ -195,14 +184,15 @@ class EKFSettings:
         p0_state, p0_force: initial covariance of (q, qd) and of F.
     """
 
-    q_position: float = 1.0
-    q_velocity: float = 0.1
-    q_force: float = 100.0
-    r_measurement: float = 0.01
-    p0_state: float = 0.01
-    p0_force: float = 100.0
+    q_position: float = bounded(1.0, gt=0.0, le=1e12)
+    q_velocity: float = bounded(0.1, gt=0.0, le=1e12)
+    q_force: float = bounded(100.0, gt=0.0, le=1e12)
+    r_measurement: float = bounded(0.01, gt=0.0, le=1e12)
+    p0_state: float = bounded(0.01, gt=0.0, le=1e12)
+    p0_force: float = bounded(100.0, gt=0.0, le=1e12)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         _positive(
             "EKF noise",
             (

@@ -12,12 +12,13 @@ scale of the loss, the potential gain).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from cadelac.config import bounded, check_fields, from_mapping
 from cadelac.dynamics.delan import ResidualDeLaN
 from cadelac.dynamics.encoder import HistoryEncoder
 from cadelac.dynamics.mlp import ACTIVATIONS
@@ -44,28 +45,23 @@ class ModelConfig:
         lstm_layers: stacked LSTM layers.
     """
 
-    nq: int = 7
-    nz: int = 10
-    n_history: int = 15
-    hidden: tuple[int, ...] = field(default=(30, 20))
+    nq: int = bounded(7, ge=1, le=64)
+    nz: int = bounded(10, ge=1, le=1024)
+    n_history: int = bounded(15, ge=1, le=1000)
+    hidden: tuple[int, ...] = bounded((30, 20), ge=1, le=8192)
     activation: str = "tanh"
-    eps: float = 0.01
-    lstm_hidden: int = 10
-    lstm_layers: int = 5
+    eps: float = bounded(0.01, gt=0.0, le=100.0)
+    lstm_hidden: int = bounded(10, ge=1, le=4096)
+    lstm_layers: int = bounded(5, ge=1, le=64)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden", tuple(int(w) for w in self.hidden))
-        for name in ("nq", "nz", "n_history", "lstm_hidden", "lstm_layers"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"model.{name} must be >= 1, got {getattr(self, name)}")
-        if not self.hidden or min(self.hidden) < 1:
-            raise ConfigError(f"model.hidden must be positive widths, got {self.hidden}")
+        check_fields(self)
+        if not self.hidden:
+            raise ConfigError("model.hidden must list at least one layer width")
         if self.activation not in ACTIVATIONS:
             raise ConfigError(
                 f"model.activation must be one of {ACTIVATIONS}, got {self.activation!r}"
             )
-        if not float(self.eps) > 0.0:
-            raise ConfigError(f"model.eps must be > 0, got {self.eps}")
 
     @property
     def n_features(self) -> int:
@@ -79,13 +75,8 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(
-                f"unknown model config keys {sorted(unknown)}; known: {sorted(known)}"
-            )
-        return cls(**d)
+        """Build and validate from plain data; unknown keys are refused."""
+        return from_mapping(cls, d, "model")
 
 
 class ContextualDeLaN(nn.Module):

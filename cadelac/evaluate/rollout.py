@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.evaluate.policy import Policy
 from cadelac.evaluate.scenarios import EpisodeSpec
 from cadelac.hardware_law import PAPER_KD, PAPER_KP, hardware_torque
@@ -43,13 +44,16 @@ DIVERGED_LIMIT_EXCESS = 0.5  # [rad]
 @dataclass(frozen=True)
 class RolloutSettings:
     mode: Mode = "direct"
-    horizon: int = 12
-    kp: tuple[float, ...] = PAPER_KP
-    kd: tuple[float, ...] = PAPER_KD
+    horizon: int = bounded(12, ge=1, le=500)
+    kp: tuple[float, ...] = bounded(PAPER_KP, ge=0.0, le=1e5)  # [N·m/rad]
+    kd: tuple[float, ...] = bounded(PAPER_KD, ge=0.0, le=1e4)  # [N·m·s/rad]
     # Control steps run before t = 0 on the reference at negative times (at rest for the
     # task scenarios, the periodic excitation for chirp), so that a history-based policy
     # starts the scored part with a full window; excluded from the log and the metrics.
-    warmup_steps: int = 15
+    warmup_steps: int = bounded(15, ge=0, le=10_000)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass

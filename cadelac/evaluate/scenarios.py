@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.robot.spec import RobotSpec
@@ -61,20 +62,19 @@ class EpisodeSpec:
 class ScenarioConfig:
     """Knobs shared by the scenarios (each uses the ones that apply to it)."""
 
-    envs: int = 30
-    trajs: int = 20
-    seed: int = 1
-    duration: float | None = None  # [s]; None: the scenario's own
-    mass_range: tuple[float, float] = (0.0, 4.0)
-    com_range: tuple[float, float] = (-0.3, 0.3)
-    masses: tuple[float, ...] = (0.3, 1.3, 2.3)  # lemniscate payloads [kg]
+    envs: int = bounded(30, ge=1, le=100_000)
+    trajs: int = bounded(20, ge=1, le=10_000)
+    seed: int = bounded(1, ge=0)
+    duration: float | None = bounded(None, gt=0.0, le=3600.0)  # [s]; None: the scenario's own
+    mass_range: tuple[float, float] = bounded((0.0, 4.0), ge=0.0, le=50.0)  # [kg]
+    com_range: tuple[float, float] = bounded((-0.3, 0.3), ge=-1.0, le=1.0)  # [m]
+    masses: tuple[float, ...] = bounded((0.3, 1.3, 2.3), ge=0.0, le=50.0)  # lemniscate [kg]
 
     def __post_init__(self) -> None:
-        if self.envs < 1 or self.trajs < 1:
-            raise ConfigError("envs and trajs must be >= 1")
-        if self.duration is not None and not self.duration > 0:
-            raise ConfigError("duration must be > 0 s")
-        if self.mass_range[0] < 0 or self.mass_range[0] > self.mass_range[1]:
+        check_fields(self)
+        if self.envs * self.trajs > 10_000_000:
+            raise ConfigError(f"envs × trajs = {self.envs * self.trajs:,} episodes is too many")
+        if self.mass_range[0] > self.mass_range[1]:
             raise ConfigError(f"invalid mass_range {self.mass_range}")
         if self.com_range[0] > self.com_range[1]:
             raise ConfigError(f"invalid com_range {self.com_range}")

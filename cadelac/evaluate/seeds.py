@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from cadelac.errors import ConfigError
+from cadelac.errors import ConfigError, RunDirError
 
 
 def dataset_seed_of_run(run_dir: Path) -> int | None:
@@ -19,7 +19,11 @@ def dataset_seed_of_run(run_dir: Path) -> int | None:
     records: list[dict] = []
     cfg_path, meta_path = run_dir / "config.yaml", run_dir / "meta.json"
     if cfg_path.is_file():
-        records.append(yaml.safe_load(cfg_path.read_text()) or {})
+        try:
+            records.append(yaml.safe_load(cfg_path.read_text()) or {})
+        except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
+            problem = getattr(exc, "problem", None) or exc.__class__.__name__
+            raise RunDirError(f"{cfg_path} is not a readable YAML config ({problem})") from None
     if meta_path.is_file():
         try:
             meta = json.loads(meta_path.read_text())
@@ -29,7 +33,10 @@ def dataset_seed_of_run(run_dir: Path) -> int | None:
         records.append(meta.get("extra") or {})
     for rec in records:
         if isinstance(rec, dict) and "dataset_seed" in rec:
-            return int(rec["dataset_seed"])
+            seed = rec["dataset_seed"]
+            if isinstance(seed, bool) or not isinstance(seed, int):
+                raise RunDirError(f"{run_dir}: dataset_seed must be an integer, got {seed!r}")
+            return seed
     for rec in records:
         data = rec.get("dataset") if isinstance(rec, dict) else None
         if isinstance(data, str) and Path(data).is_file():

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import NO_PAYLOAD, Payload
@@ -46,18 +47,17 @@ class SimConfig:
             :meth:`ArmSim.set_pendulum`); False keeps the model exactly the plain arm.
     """
 
-    physics_dt: float = 1e-3
-    control_dt: float = 0.02
+    physics_dt: float = bounded(1e-3, gt=0.0, le=0.1)
+    control_dt: float = bounded(0.02, gt=0.0, le=1.0)
     integrator: str = "Euler"
-    q_noise_std: float = 0.0
-    qd_noise_std: float = 0.0
-    joint_damping: float = 0.0
-    joint_frictionloss: float = 0.0
+    q_noise_std: float = bounded(0.0, ge=0.0, le=1.0)
+    qd_noise_std: float = bounded(0.0, ge=0.0, le=10.0)
+    joint_damping: float = bounded(0.0, ge=0.0, le=1000.0)
+    joint_frictionloss: float = bounded(0.0, ge=0.0, le=1000.0)
     pendulum: bool = False
 
     def __post_init__(self) -> None:
-        if not self.physics_dt > 0 or not self.control_dt > 0:
-            raise ConfigError("physics_dt and control_dt must be > 0 s")
+        check_fields(self)
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
@@ -66,9 +66,6 @@ class SimConfig:
             )
         if self.integrator not in INTEGRATORS:
             raise ConfigError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
-        for name in ("q_noise_std", "qd_noise_std", "joint_damping", "joint_frictionloss"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0")
 
     @property
     def substeps(self) -> int:

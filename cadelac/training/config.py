@@ -11,9 +11,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from cadelac.config import bounded, check_fields, from_mapping, merge
 from cadelac.dynamics.model import ModelConfig
 from cadelac.errors import ConfigError
 from cadelac.training.objective import COMPILE_MODES
+
+MAX_EPOCHS = 1_000_000  # a typo guard (the paper trains 3000)
 
 
 @dataclass(frozen=True)
@@ -34,17 +37,13 @@ class NoiseConfig:
     """
 
     enabled: bool = True
-    var_qd: tuple[float, ...] = (1e-3,) * 7
-    var_qdd: tuple[float, ...] = (0.05, 0.05, 0.15, 0.03, 0.15, 0.25, 0.65)
-    var_tau: tuple[float, ...] = (0.5, 0.1, 0.5, 0.3, 0.01, 0.01, 0.01)
-    var_tau_res: tuple[float, ...] = (1.0, 0.5, 1.0, 0.4, 0.02, 0.03, 0.02)
+    var_qd: tuple[float, ...] = bounded((1e-3,) * 7, ge=0.0, le=1e4)
+    var_qdd: tuple[float, ...] = bounded((0.05, 0.05, 0.15, 0.03, 0.15, 0.25, 0.65), ge=0.0, le=1e4)
+    var_tau: tuple[float, ...] = bounded((0.5, 0.1, 0.5, 0.3, 0.01, 0.01, 0.01), ge=0.0, le=1e4)
+    var_tau_res: tuple[float, ...] = bounded((1.0, 0.5, 1.0, 0.4, 0.02, 0.03, 0.02), ge=0.0, le=1e4)
 
     def __post_init__(self) -> None:
-        for name in ("var_qd", "var_qdd", "var_tau", "var_tau_res"):
-            v = tuple(float(x) for x in getattr(self, name))
-            if any(not x >= 0.0 for x in v):
-                raise ConfigError(f"noise.{name} must be variances >= 0, got {v}")
-            object.__setattr__(self, name, v)
+        check_fields(self)
 
     def check_joints(self, nq: int) -> None:
         for name in ("var_qd", "var_qdd", "var_tau", "var_tau_res"):
@@ -93,34 +92,24 @@ class TrainConfig:
 
     model: ModelConfig = field(default_factory=ModelConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
-    epochs: int = 3000
-    batch_size: int = 1024
-    lr: float = 5e-4
-    seed: int = 0
+    epochs: int = bounded(3000, ge=1, le=MAX_EPOCHS)
+    batch_size: int = bounded(1024, ge=1, le=1 << 20)
+    lr: float = bounded(5e-4, gt=0.0, le=1.0)
+    seed: int = bounded(0, ge=0)
     device: str = "auto"
-    threads: int = 2
-    val_batch_size: int = 8192
-    max_train_windows: int = 0
-    inertia_penalty: float = 1e-3
-    self_motion_penalty: float = 1.0
+    threads: int = bounded(2, ge=1, le=1024)
+    val_batch_size: int = bounded(8192, ge=1, le=1 << 24)
+    max_train_windows: int = bounded(0, ge=0)
+    inertia_penalty: float = bounded(1e-3, ge=0.0, le=1e6)
+    self_motion_penalty: float = bounded(1.0, ge=0.0, le=1e6)
     compile: str = "auto"
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "threads", "val_batch_size"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not float(self.lr) > 0.0:
-            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        check_fields(self)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
-        if not float(self.inertia_penalty) >= 0.0:
-            raise ConfigError(f"inertia_penalty must be >= 0, got {self.inertia_penalty}")
-        if not float(self.self_motion_penalty) >= 0.0:
-            raise ConfigError(f"self_motion_penalty must be >= 0, got {self.self_motion_penalty}")
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
-        if int(self.max_train_windows) < 0:
-            raise ConfigError(f"max_train_windows must be >= 0, got {self.max_train_windows}")
         self.noise.check_joints(self.model.nq)
 
     def to_dict(self) -> dict[str, Any]:
@@ -131,27 +120,8 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(
-                f"unknown training config keys {sorted(unknown)}; known: {sorted(known)}"
-            )
-        d = dict(d)
-        if "model" in d:
-            d["model"] = ModelConfig.from_dict(dict(d["model"]))
-        if "noise" in d:
-            noise = dict(d["noise"])
-            nknown = {f.name for f in dataclasses.fields(NoiseConfig)}
-            if set(noise) - nknown:
-                raise ConfigError(
-                    f"unknown noise keys {sorted(set(noise) - nknown)}; known: {sorted(nknown)}"
-                )
-            d["noise"] = NoiseConfig(**noise)
-        try:
-            return cls(**d)
-        except TypeError as e:
-            raise ConfigError(f"invalid training config: {e}") from e
+        """Build and validate from nested plain data; unknown keys are refused."""
+        return from_mapping(cls, d, "train")
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -167,13 +137,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def merge_config(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = (
-            merge_config(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-        )
-    return out
+merge_config = merge  # the name the training code has used
 
 
 def resolve_config(
@@ -189,5 +153,5 @@ def resolve_config(
     d = merge_config(TrainConfig().to_dict(), PRESETS[preset])
     d = merge_config(d, dict(overrides or {}))
     if epochs is not None:
-        d["epochs"] = int(epochs)
+        d["epochs"] = epochs
     return TrainConfig.from_dict(d)

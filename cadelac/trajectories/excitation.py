@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError
 from cadelac.robot.spec import RobotSpec
 
@@ -61,22 +62,17 @@ class FourierTrajectory:
 class ExcitationConfig:
     """Sampling settings of :func:`sample_excitation` (the paper's data-collection table)."""
 
-    order: int = 5
-    period: float = 10.0  # T_e [s]
-    coeff_range: tuple[float, ...] = PAPER_COEFF_RANGE  # |a_i|, |b_i| bounds [rad/s]
-    qd_limit: float = 2.0  # |qd_ref| < qd_limit [rad/s]
-    position_margin: float = 0.05  # distance kept from the joint limits [rad]
-    max_tries: int = 200
+    order: int = bounded(5, ge=1, le=100)
+    period: float = bounded(10.0, gt=0.0, le=3600.0)  # T_e [s]
+    # |a_i|, |b_i| bounds [rad/s]
+    coeff_range: tuple[float, ...] = bounded(PAPER_COEFF_RANGE, ge=0.0, le=100.0)
+    qd_limit: float = bounded(2.0, gt=0.0, le=100.0)  # |qd_ref| < qd_limit [rad/s]
+    # distance kept from the joint limits [rad]
+    position_margin: float = bounded(0.05, ge=0.0, le=1.0)
+    max_tries: int = bounded(200, ge=1, le=1_000_000)
 
     def __post_init__(self) -> None:
-        if self.order < 1:
-            raise ConfigError("excitation order must be >= 1")
-        if not self.period > 0:
-            raise ConfigError("excitation period must be > 0 s")
-        if any(r < 0 for r in self.coeff_range):
-            raise ConfigError("coefficient ranges must be >= 0")
-        if not self.qd_limit > 0:
-            raise ConfigError("qd_limit must be > 0 rad/s")
+        check_fields(self)
 
 
 def _fits(q: np.ndarray, qd: np.ndarray, lo: float, hi: float, qd_limit: float) -> bool:

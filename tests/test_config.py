@@ -1,0 +1,186 @@
+"""The typed configuration layer: every user-settable number is checked before work starts."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cadelac.collect.config import CollectConfig
+from cadelac.config import bounded, check_fields, from_mapping, parse_sets, to_plain
+from cadelac.control.settings import EKFSettings, MPCSettings
+from cadelac.errors import ConfigError
+from cadelac.evaluate.scenarios import ScenarioConfig
+from cadelac.sim.world import SimConfig
+from cadelac.training.config import TrainConfig, resolve_config
+from cadelac_cli.main import app
+
+
+@dataclass(frozen=True)
+class Inner:
+    gain: float = bounded(1.0, gt=0.0, le=10.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class Outer:
+    n: int = bounded(3, ge=1, le=10)
+    x: float = 0.5
+    flag: bool = True
+    name: str = "a"
+    weights: tuple[float, ...] = bounded((1.0, 2.0), ge=0.0)
+    pair: tuple[float, float] = (0.0, 1.0)
+    maybe: float | None = None
+    inner: Inner = field(default_factory=Inner)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"x": float("nan")}, "x must be a finite number, got NaN"),
+        ({"x": "nan"}, "x must be a finite number, got NaN"),
+        ({"x": float("inf")}, "x must be a finite number, got inf"),
+        ({"x": -math.inf}, "x must be a finite number, got -inf"),
+        ({"x": "fast"}, "x must be a finite number, got the text 'fast'"),
+        ({"x": True}, "x must be a finite number, got the boolean True"),
+        ({"n": 1.5}, "n must be an integer, got 1.5"),
+        ({"n": 0}, "n must be >= 1 and <= 10, got 0"),
+        ({"n": 11}, "n must be >= 1 and <= 10, got 11"),
+        ({"n": False}, "n must be an integer, got the boolean False"),
+        ({"flag": "no"}, "flag must be true or false, got 'no'"),
+        ({"flag": 1}, "flag must be true or false, got 1"),
+        ({"name": 3}, "name must be text"),
+        ({"weights": [1.0, -1.0]}, "weights[1] must be >= 0, got -1"),
+        ({"weights": [1.0, "a"]}, "weights[1] must be a finite number, got the text 'a'"),
+        ({"weights": "1,2"}, "weights must be a list"),
+        ({"pair": [1.0]}, "pair must have 2 entries, got 1"),
+        ({"maybe": math.nan}, "maybe must be a finite number, got NaN"),
+        ({"inner": {"gain": 0.0}}, "top.inner.gain must be > 0 and <= 10, got 0"),
+        ({"inner": {"gain": 1.0, "g": 2}}, "unknown key 'g' in top.inner; valid: gain"),
+        ({"inner": 5}, "top.inner must be a mapping of Inner keys"),
+        ({"m": 1, "k": 2}, "unknown keys 'm', 'k' in top; valid: n, x, flag"),
+    ],
+)
+def test_from_mapping_refuses_by_name(data: dict, message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        from_mapping(Outer, data, "top")
+    assert message in str(info.value)
+
+
+def test_from_mapping_normalises_what_it_accepts() -> None:
+    cfg = from_mapping(
+        Outer,
+        {"n": 4.0, "x": "5e-4", "weights": [1, 2, 3], "maybe": None, "inner": {"gain": "2"}},
+        "top",
+    )
+    assert cfg.n == 4 and isinstance(cfg.n, int)
+    assert cfg.x == 5e-4  # YAML 1.1 reads 5e-4 as text
+    assert cfg.weights == (1.0, 2.0, 3.0) and all(isinstance(w, float) for w in cfg.weights)
+    assert cfg.inner == Inner(2.0)
+    assert to_plain(cfg)["weights"] == [1.0, 2.0, 3.0]
+
+
+def test_direct_construction_is_checked_too() -> None:
+    # Defence in depth: code that builds a config without the converter gets the same checks.
+    with pytest.raises(ConfigError, match="x must be a finite number, got NaN"):
+        Outer(x=float("nan"))
+    with pytest.raises(ConfigError, match="gain must be > 0"):
+        Inner(gain=-1.0)
+    assert Outer(n=np.int64(5)).n == 5
+    assert type(Outer(x=np.float32(0.25)).x) is float
+
+
+def test_big_integers_stay_exact() -> None:
+    seed = 2**61 + 1
+    assert CollectConfig(seed=seed).seed == seed
+
+
+def test_parse_sets_builds_nested_mappings() -> None:
+    got = parse_sets(["sim.physics_dt=0.002", "envs=3", "excitation.coeff_range=[1, 2]"])
+    assert got == {"sim": {"physics_dt": 0.002}, "envs": 3, "excitation": {"coeff_range": [1, 2]}}
+    for bad in ("envs", "=3", "a..b=1", "x=[1,"):
+        with pytest.raises(ConfigError):
+            parse_sets([bad])
+
+
+# Every shipped config class, with a non-finite value in a float field, is refused at
+# construction: NaN passes every `x < lo` test, so it must be caught by name.
+FINITE_CASES = [
+    (SimConfig, "physics_dt"),
+    (SimConfig, "q_noise_std"),
+    (CollectConfig, "duration"),
+    (CollectConfig, "val_fraction"),
+    (ScenarioConfig, "duration"),
+    (MPCSettings, "residual_inertia_scale"),
+    (MPCSettings, "qp_tol"),
+    (EKFSettings, "q_force"),
+    (TrainConfig, "lr"),
+    (TrainConfig, "inertia_penalty"),
+]
+
+
+@pytest.mark.parametrize(("cls", "name"), FINITE_CASES)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_every_config_refuses_non_finite_numbers(cls: type, name: str, bad: float) -> None:
+    with pytest.raises(ConfigError, match=f"{name} must be a finite number"):
+        cls(**{name: bad})
+
+
+def test_defaults_of_every_config_are_valid() -> None:
+    for cls in (SimConfig, CollectConfig, ScenarioConfig, MPCSettings, EKFSettings, TrainConfig):
+        obj = cls()
+        assert dataclasses.replace(obj) == obj  # a round trip through the checks
+
+
+def test_resolve_config_tuples_from_yaml_lists() -> None:
+    cfg = resolve_config("smoke", {"noise": {"var_qd": [0.0] * 7}, "model": {"hidden": [8]}})
+    assert cfg.noise.var_qd == (0.0,) * 7 and cfg.model.hidden == (8,)
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "flags", "message"),
+    [
+        ("lr: fast\n", [], "train.lr must be a finite number, got the text 'fast'"),
+        ("batch_size: 1.5\n", [], "train.batch_size must be an integer, got 1.5"),
+        ("seed: -1\n", [], "train.seed must be >= 0, got -1"),
+        ("lr: .nan\n", [], "train.lr must be a finite number, got NaN"),
+        ("model: {eps: .inf}\n", [], "train.model.eps must be a finite number, got inf"),
+        ("model: {hidden: [0]}\n", [], "train.model.hidden[0] must be >= 1"),
+        ("noise: {var_qd: 1}\n", [], "train.noise.var_qd must be a list"),
+        ("epoch: 3\n", [], "unknown key 'epoch' in train; valid: model, noise, epochs"),
+        ("", ["--epochs", "1000000000000"], "train.epochs must be >= 1 and <= 1000000"),
+        ("", ["--epochs", "0"], "train.epochs must be >= 1"),
+        ("", ["--preset", "fast"], "unknown preset 'fast'"),
+        ("", ["--run", "/proc/cadelac-run"], "--run /proc/cadelac-run: cannot create it in /proc"),
+    ],
+)
+def test_train_cli_refuses_bad_settings_before_work(
+    tmp_path: Path, yaml_text: str, flags: list[str], message: str
+) -> None:
+    cfg = tmp_path / "train.yaml"
+    cfg.write_text(yaml_text)
+    run = tmp_path / "run"
+    args = ["train", "--data", str(tmp_path / "none.h5"), "--config", str(cfg), "--no-progress"]
+    if "--run" not in flags:
+        args += ["--run", str(run)]
+    result = CliRunner().invoke(app, [*args, *flags])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not run.exists()
+
+
+def test_version_flag() -> None:
+    result = CliRunner().invoke(app, ["--version"])
+    assert result.exit_code == 0, result.output
+    assert result.output.startswith("cadelac ")
