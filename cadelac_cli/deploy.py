@@ -12,6 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cadelac.deploy import DeployConfig, LoopConfig, SafetyConfig, deploy
+from cadelac.deploy.runner import fitting_time_scale
 from cadelac.errors import ConfigError
 from cadelac_cli.common import cli_errors, console, err_console
 
@@ -71,8 +72,13 @@ def deploy_command(
     episode: Annotated[int, typer.Option(help="Episode of the scenario (lemniscate: 0-2).")] = 0,
     duration: Annotated[float | None, typer.Option(help="Seconds of reference to track.")] = None,
     time_scale: Annotated[
-        float, typer.Option(help="Play the reference this many times slower (>= 1).")
-    ] = 1.0,
+        float | None,
+        typer.Option(
+            help="Play the reference this many times slower, in [1, 100]; a reference too fast "
+            "for the velocity guard is refused. Default: 1, or the least scale that keeps the "
+            "reference's peak at 95 % of the guard (said on the console)."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Scenario seed.")] = 1,
     feedforward: Annotated[
         str | None, typer.Option(help="MPC worker: process (default), thread or inline.")
@@ -99,7 +105,13 @@ def deploy_command(
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
 ) -> None:
-    """Run the 1 kHz torque loop with the MPC feed-forward at 50 Hz; log it like an eval."""
+    """Run the 1 kHz torque loop with the MPC feed-forward at 50 Hz; log it like an eval.
+
+    Exit codes: 0 the reference was tracked to its end; 1 the deploy ran and stopped early
+    (a guard, the watchdog, Ctrl-C, a fault; logs are written) or its logs could not be
+    written; 2 a mistake in the inputs, refused before anything connects or moves.
+    """
+    say = lambda m: err_console.print(f"[dim]{escape(m)}[/]")  # noqa: E731
     with cli_errors():
         safety = dataclasses.replace(
             SafetyConfig(),
@@ -116,13 +128,18 @@ def deploy_command(
             reference=reference,
             episode=episode,
             duration=duration,
-            time_scale=time_scale,
+            time_scale=1.0 if time_scale is None else time_scale,
             seed=seed,
             feedforward=feedforward,
             dry_run=dry_run,
             loop=LoopConfig(safety=safety),
             options=_options(option or []),
         )
+        if time_scale is None and not dry_run:
+            scale, why = fitting_time_scale(cfg)
+            if why is not None:
+                err_console.print(f"[yellow]{escape(why)}[/]")
+                cfg = dataclasses.replace(cfg, time_scale=scale)
         backend = robot.partition("://")[0]
         out_dir = out or Path("runs") / "deploy" / f"{controller}_{Path(reference).stem}_{backend}"
 
@@ -136,7 +153,8 @@ def deploy_command(
             None if dry_run else out_dir,
             confirm=confirm,
             force=force,
-            on_status=lambda m: err_console.print(f"[dim]{escape(m)}[/]"),
+            on_status=say,
+            raise_on_error=False,
         )
         s = result.summary
         if dry_run:
@@ -147,19 +165,25 @@ def deploy_command(
             console.print(f"guard: {escape(s['guard'])}; nothing was commanded")
             return
         d = s["deploy"]
-        console.print(_timing_table(s))
         t = d["timing"]
-        console.print(
-            f"jitter std {t.get('jitter_ms', {}).get('std', float('nan')):.3f} ms, "
-            f"missed cycles {t.get('missed_cycles', 0)}, late cycles {t.get('late_cycles', 0)}, "
-            f"clamped {t['clamped_cycles']}, rate-limited {t['rate_limited_cycles']}, "
-            f"faded {t['faded_cycles']}"
-        )
+        if t.get("mpc"):
+            console.print(_timing_table(s))
+            console.print(
+                f"jitter std {t.get('jitter_ms', {}).get('std', float('nan')):.3f} ms, "
+                f"missed cycles {t.get('missed_cycles', 0)}, late cycles "
+                f"{t.get('late_cycles', 0)}, clamped {t['clamped_cycles']}, rate-limited "
+                f"{t['rate_limited_cycles']}, faded {t['faded_cycles']}"
+            )
         if s["episodes"]:
             rmse = s["episodes"][0]["position_rmse"]
             console.print(escape("position RMSE [rad]: ") + " ".join(f"{v:.4f}" for v in rmse))
-        console.print(f"stop: {escape(d['stop_reason'])}; logs in [bold]{out_dir}[/]")
-        if not d["completed"]:
+        for problem in result.write_errors:
+            err_console.print(f"[bold red]not written:[/] {escape(problem)}")
+        where = "" if result.write_errors else f"; logs in [bold]{escape(str(out_dir))}[/]"
+        colour = "green" if d["completed"] else "bold red"
+        # The real stop reason, also when an exception ended the loop (after the stop).
+        console.print(f"stop: [{colour}]{escape(d['stop_reason'])}[/]{where}")
+        if not d["completed"] or result.write_errors:
             raise typer.Exit(code=1)
 
 

@@ -164,15 +164,36 @@ def load_reference(
     )
 
 
-def needed_time_scale(peak_ratio: float, time_scale: float = 1.0) -> float:
+VELOCITY_HEADROOM = 0.95
+"""Suggested time scales keep a reference's peak speed at this fraction of the velocity
+guard: the guard acts on the measured speed, which overshoots the reference while tracking
+(the default lemniscate on the sim with the nominal MPC: reference peak at the guard tripped
+it, at 0.95 of it the measured peak stayed below)."""
+
+
+def peak_speed(
+    ref: DeployReference, limits: SafetyLimits, *, dt: float = 1e-3
+) -> tuple[float, int, float]:
+    """``(r, j, t)``: the largest ``|qd_j(t)| / qd_max_j`` over the reference sampled every
+    ``dt``, its joint (0-based) and time [s]; ``r = inf`` for a non-finite velocity."""
+    t = np.arange(0.0, ref.duration + 1e-12, dt)
+    _, qd, _ = ref.evaluate(t)
+    ratio = np.abs(qd) / limits.qd_max
+    if not np.all(np.isfinite(ratio)):
+        return float("inf"), 0, 0.0
+    i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    return float(ratio[i, j]), int(j), float(t[i])
+
+
+def needed_time_scale(peak_ratio: float, time_scale: float = 1.0, headroom: float = 1.0) -> float:
     """The smallest ``--time-scale`` (two decimals, rounded up) that brings a reference played
-    at ``time_scale`` with peak ``max_j max_t |qd_j| / qd_max_j = peak_ratio`` within the
-    guard: velocities scale as ``1 / s``, so ``s >= time_scale * peak_ratio``.
+    at ``time_scale`` with peak ``r = max_j max_t |qd_j| / qd_max_j`` to at most ``headroom``
+    of the guard: velocities scale as ``1 / s``, so ``s >= time_scale * r / headroom``.
 
     A 0.1 % allowance covers peaks between the 1 ms check samples, which move when the
     reference is stretched.
     """
-    return math.ceil(time_scale * peak_ratio * 1.001 * 100.0 - 1e-9) / 100.0
+    return math.ceil(time_scale * peak_ratio / headroom * 1.001 * 100.0 - 1e-9) / 100.0
 
 
 def check_reference(
@@ -202,9 +223,12 @@ def check_reference(
     ratio = np.abs(qd) / limits.qd_max
     if np.any(~(ratio <= 1.0)):
         i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-        need = needed_time_scale(float(ratio[i, j]), ref.time_scale)
+        r = float(ratio[i, j])
+        least = needed_time_scale(r, ref.time_scale)
+        advised = needed_time_scale(r, ref.time_scale, VELOCITY_HEADROOM)
         raise ConfigError(
             f"reference {ref.name}: joint {j + 1} needs {qd[i, j]:+.3f} rad/s at t = {t[i]:.3f} s, "
-            f"above the guarded {limits.qd_max[j]:.3f} rad/s; play it slower with "
-            f"--time-scale {need:g} or more"
+            f"{r:.3f}x the guarded {limits.qd_max[j]:.3f} rad/s; play it slower, e.g. "
+            f"--time-scale {advised:g} (it needs at least {least:g}; the extra 5 % is for "
+            "tracking overshoot)"
         )

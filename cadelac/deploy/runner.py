@@ -27,7 +27,14 @@ from cadelac.config import bounded, check_fields, coerce, to_plain
 from cadelac.deploy.feedforward import PolicySpec, make_feedforward
 from cadelac.deploy.logs import episode_record, loop_record, loop_timing
 from cadelac.deploy.loop import LoopConfig, LoopResult, run_loop
-from cadelac.deploy.reference import DeployReference, check_reference, load_reference
+from cadelac.deploy.reference import (
+    VELOCITY_HEADROOM,
+    DeployReference,
+    check_reference,
+    load_reference,
+    needed_time_scale,
+    peak_speed,
+)
 from cadelac.deploy.robots import (
     DEFAULT_ARM,
     Robot,
@@ -246,6 +253,36 @@ def _reference(config: DeployConfig, spec: Any) -> DeployReference:
             time_scale=config.time_scale,
         )
     return ref
+
+
+def fitting_time_scale(config: DeployConfig) -> tuple[float, str | None]:
+    """The time scale a deploy with no ``--time-scale`` uses: 1 when the reference's peak
+    speed is at most :data:`~cadelac.deploy.reference.VELOCITY_HEADROOM` of the velocity
+    guard, else the least scale that brings it there, with a line saying so.
+
+    The peak is taken over the reference's first ``config.duration`` seconds at scale 1, a
+    superset of what any slower play tracks, so the scale is never too small. An explicit
+    ``time_scale`` is never changed: :func:`deploy` refuses it when it is too fast.
+    """
+    spec = get_robot(resolve_arm(config))
+    limits = SafetyLimits.for_robot(spec, config.loop.safety)
+    ref = _reference(dataclasses.replace(config, time_scale=1.0), spec)
+    r, j, t = peak_speed(ref, limits)
+    if r <= VELOCITY_HEADROOM:
+        return 1.0, None
+    if not np.isfinite(r):
+        raise ConfigError(f"reference {ref.name}: non-finite velocities")
+    s = needed_time_scale(r, 1.0, VELOCITY_HEADROOM)
+    if s > MAX_TIME_SCALE:
+        raise ConfigError(
+            f"reference {ref.name} would need --time-scale {s:g} (above {MAX_TIME_SCALE:g}) to "
+            "stay under the velocity guard"
+        )
+    return s, (
+        f"{ref.name} peaks at {r * limits.qd_max[j]:.3f} rad/s on joint {j + 1} "
+        f"(t = {t:.3f} s), {r:.3f}x the {limits.qd_max[j]:.3f} rad/s velocity guard: playing it "
+        f"{s:g}x slower (--time-scale {s:g}); pass --time-scale to choose"
+    )
 
 
 # --------------------------------------------------------------------------- pre-flight
