@@ -21,6 +21,7 @@ in one go by :func:`write_log`. Both are read with :func:`open_dataset`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
@@ -30,7 +31,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, NoReturn
 
 import h5py
 import numpy as np
@@ -98,6 +99,9 @@ TIME_DTYPE = np.float64
 ARRAY_DTYPE = np.float32
 """On-disk dtype of every other array: halves the file (1.01 M samples: ~290 MB, not ~570 MB)."""
 
+_CHECK_BLOCK_BYTES = 1 << 24
+"""Rows per block of :meth:`Dataset.check_values`: 16 MiB of one array at a time."""
+
 UNLOADED_ENV_ID = 0
 """By convention env 0 carries no payload; :func:`split_envs` always puts it in train."""
 
@@ -119,6 +123,10 @@ _RESUME_KEYS: tuple[str, ...] = (
     "seed",
     "kind",
 )
+
+
+_RESUME_HINT = "free some space and rerun with --resume (finished environments are kept)"
+"""How to go on after a dataset write failed: the finished shards stay."""
 
 
 def _now_iso() -> str:
@@ -462,9 +470,10 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
-def _commit(tmp: Path, final: Path) -> None:
-    """Flush ``tmp`` to disk and rename it onto ``final`` in one atomic step."""
-    _fsync_path(tmp)
+def _commit(tmp: Path, final: Path, *, synced: bool = False) -> None:
+    """Flush ``tmp`` to disk (unless ``synced``) and rename it onto ``final`` atomically."""
+    if not synced:
+        _fsync_path(tmp)
     os.replace(tmp, final)
     _fsync_dir(final.parent)
 
@@ -487,9 +496,179 @@ def _h5_errors(path: Path) -> Iterator[None]:
         raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({e})") from e
 
 
+@contextlib.contextmanager
+def _write_errors(path: Path, hint: str) -> Iterator[None]:
+    """Turn an ``OSError`` while writing ``path`` (full disk, quota, permissions, I/O error)
+    into one :class:`DatasetError` line naming the path; ``hint`` says how to go on."""
+    try:
+        yield
+    except OSError as e:
+        reason = e.strerror or str(e)
+        code = f" (errno {e.errno})" if e.errno is not None else ""
+        raise DatasetError(f"{path}: cannot write: {reason}{code}; {hint}") from e
+
+
 def _tmp_name(path: Path) -> Path:
     # The pid keeps concurrent writers apart; the suffix keeps tmp files out of shard listings.
     return path.with_name(f"{path.name}.tmp-{os.getpid()}")
+
+
+_TMP_RE = re.compile(r"^(?P<base>.+)\.tmp-(?P<pid>\d+)$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # someone else's live process, or a pid we cannot probe: keep its file
+    return True
+
+
+def _remove_stale_tmp(directory: Path, base: str | None = None) -> list[Path]:
+    """Remove ``<name>.tmp-<pid>`` files in ``directory`` whose writer process is gone.
+
+    A writer killed by SIGKILL (or a power cut) cannot remove its temporary file; one that
+    is alive may still be writing it, so only files of dead pids go. ``base`` limits the
+    sweep to temporaries of that one final name. Returns the removed paths.
+    """
+    removed: list[Path] = []
+    if not directory.is_dir():
+        return removed
+    for p in directory.iterdir():
+        m = _TMP_RE.match(p.name)
+        if m is None or (base is not None and m.group("base") != base):
+            continue
+        if int(m.group("pid")) == os.getpid() or _pid_alive(int(m.group("pid"))):
+            continue
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p)
+    return removed
+
+
+class _NoFailFile:
+    """Write-side file object for h5py's ``fileobj`` driver that never fails a write.
+
+    HDF5 cannot recover from a failed write while it flushes or closes a file: on a full
+    disk (``ENOSPC``) h5py raises "Can't decrement id ref count" and then segfaults in
+    ``File.close`` (h5py issue #914, a bug of the library). ``collect`` and ``eval`` died
+    that way. This object stands between HDF5 and the disk: the first ``OSError`` of a
+    ``pwrite`` is recorded instead of raised, every later write goes to an in-memory overlay
+    (so that what HDF5 reads back is what it wrote and it finishes its close normally), and
+    :meth:`finish` raises the recorded error after HDF5 is done, when the caller can remove
+    the temporary file and report the path. :attr:`failed` lets a writer stop writing bulk
+    data once the disk is full, which bounds the overlay to one array.
+
+    The logical size (HDF5's end of file) is tracked here; the file on disk is truncated to
+    it in :meth:`finish`, then fsync'ed.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o666)
+        self._pos = 0
+        self._end = 0
+        self._overlay: list[tuple[int, bytes]] = []  # (offset, bytes) written after a failure
+        self.error: OSError | None = None
+
+    @property
+    def failed(self) -> bool:
+        return self.error is not None
+
+    # -- the file-object protocol h5py's driver uses: seek, tell, readinto, write, truncate,
+    # -- flush
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        if whence == os.SEEK_SET:
+            self._pos = int(offset)
+        elif whence == os.SEEK_CUR:
+            self._pos += int(offset)
+        else:
+            self._pos = self._end + int(offset)
+        return self._pos
+
+    def tell(self) -> int:
+        return self._pos
+
+    def read(self, size: int = -1) -> bytes:
+        n = max(0, self._end - self._pos) if size < 0 else int(size)
+        buf = bytearray(n)
+        self.readinto(buf)
+        return bytes(buf)
+
+    def readinto(self, buf: Any) -> int:
+        out = memoryview(buf).cast("B")
+        n = out.nbytes
+        got = os.pread(self._fd, n, self._pos) if n else b""
+        out[: len(got)] = got
+        out[len(got) :] = bytes(n - len(got))  # past the end of the disk file: zeros
+        lo, hi = self._pos, self._pos + n
+        for off, data in self._overlay:  # later writes win, as on a disk
+            a, b = max(lo, off), min(hi, off + len(data))
+            if a < b:
+                out[a - lo : b - lo] = data[a - off : b - off]
+        self._pos += n
+        return n
+
+    def write(self, data: Any) -> int:
+        mv = memoryview(data).cast("B")
+        n = mv.nbytes
+        if self.error is None:
+            try:
+                done = 0
+                while done < n:
+                    done += os.pwrite(self._fd, mv[done:], self._pos + done)
+            except OSError as e:
+                self.error = e
+        if self.error is not None:
+            self._overlay.append((self._pos, bytes(mv)))
+        self._pos += n
+        self._end = max(self._end, self._pos)
+        return n
+
+    def truncate(self, size: int | None = None) -> int:
+        self._end = self._pos if size is None else int(size)
+        return self._end
+
+    def flush(self) -> None:
+        # Durability comes from the fsync in finish(); HDF5 flushes often.
+        return None
+
+    def finish(self) -> None:
+        """Truncate the disk file to HDF5's size, fsync and close it; raise a recorded error."""
+        try:
+            if self.error is None:
+                try:
+                    os.ftruncate(self._fd, self._end)
+                    os.fsync(self._fd)
+                except OSError as e:
+                    self.error = e
+        finally:
+            os.close(self._fd)
+            self._overlay.clear()
+        if self.error is not None:
+            raise self.error
+
+    def abandon(self) -> None:
+        """Close without syncing (the caller removes the file)."""
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+        self._overlay.clear()
+
+
+@contextlib.contextmanager
+def _h5_create(path: Path) -> Iterator[tuple[h5py.File, _NoFailFile]]:
+    """Create the HDF5 file ``path`` through a :class:`_NoFailFile`, closed and fsync'ed on
+    exit; an ``OSError`` of the disk is raised only after HDF5 has closed the file."""
+    sink = _NoFailFile(path)
+    try:
+        with h5py.File(sink, "w") as f:
+            yield f, sink
+    except BaseException:
+        sink.abandon()
+        raise
+    sink.finish()
 
 
 def _json_default(value: Any) -> Any:
@@ -581,9 +760,14 @@ def _write_file(
     episodes: Sequence[EpisodeRecord],
     split: tuple[np.ndarray, np.ndarray] | None,
 ) -> None:
-    """Write ``episodes`` (already checked) in the columnar layout of schema version 1."""
+    """Write ``episodes`` (already checked) in the columnar layout of schema version 1.
+
+    The file is complete, closed and fsync'ed on return. A disk error (e.g. ``ENOSPC``)
+    raises ``OSError`` once HDF5 has closed the file (see :class:`_NoFailFile`); the caller
+    removes ``path``.
+    """
     episodes = _ordered(episodes)
-    with h5py.File(path, "w") as f:
+    with _h5_create(path) as (f, sink):
         _write_root_attrs(f, attrs)
         table = f.create_group("episodes")
         for key, col in _episode_columns(episodes).items():
@@ -593,6 +777,8 @@ def _write_file(
         # Contiguous and uncompressed: readers take whole columns, and lzf/gzip would cost
         # more time than the disk space they save on noisy float data.
         for name in (*REQUIRED_ARRAYS, *episodes[0].extra_arrays):
+            if sink.failed:
+                break  # the disk is full: the file is lost, do not buffer more of it
             values = np.concatenate([ep.array(name) for ep in episodes]).astype(ARRAY_DTYPE)
             data.create_dataset(name, data=values)
         if split is not None:
@@ -768,16 +954,22 @@ def _inspect(f: h5py.File, path: Path, *, require_split: bool = True) -> _Index:
     return _Index(attrs, columns, names, arrays, train, val)
 
 
-def validate_dataset(path: str | os.PathLike[str]) -> DatasetAttrs:
+def validate_dataset(path: str | os.PathLike[str], *, values: bool = False) -> DatasetAttrs:
     """Check that ``path`` is a readable cadelac dataset or log; return its attributes.
 
     Checks the HDF5 signature, the ``format`` marker, the schema version, the file
     attributes, the episode table, every array's shape (``nq == len(joint_names)``) and the
     split. Reads metadata and the small episode table only, so it is cheap on large files.
+    ``values=True`` also reads every array once (:meth:`Dataset.check_values`): finite
+    samples and strictly increasing ``t`` within each episode.
 
     Raises:
-        DatasetError: naming the file and the offending field.
+        DatasetError: naming the file and the offending field (and episode, for values).
     """
+    if values:
+        with open_dataset(path) as ds:
+            ds.check_values()
+            return ds.attrs
     p = _precheck(path)
     with _h5_errors(p), h5py.File(p, "r") as f:
         return _inspect(f, p).attrs
@@ -968,6 +1160,85 @@ class Dataset:
         for name in self.episode_names_in(split):
             yield self.episode(name, dtype=dtype)
 
+    def _where(self, row: int) -> str:
+        """``episode e003_t017 (env 3, traj 17), sample k`` for a global row of ``/data``."""
+        offsets = self._index.offsets
+        e = int(np.searchsorted(offsets, row, side="right")) - 1
+        cols = self._index.columns
+        return (
+            f"episode {self._index.names[e]} (env {int(cols['env_id'][e])}, traj "
+            f"{int(cols['traj_id'][e])}), sample {row - int(offsets[e])}"
+        )
+
+    def check_values(self, fields: Sequence[str] | None = None) -> None:
+        """Refuse non-finite samples and time stamps that do not increase within an episode.
+
+        Structural validation (:func:`validate_dataset`) reads metadata only; a NaN or inf
+        in the data (a corrupted or hand-edited file, a diverged simulation) would otherwise
+        reach training, where it poisons the normalisation statistics and crashes linear
+        algebra. Every array of ``fields`` (default: all of ``/data``) is read once, in
+        blocks of rows (bounded memory), and must be finite; ``t`` must also satisfy
+        ``t[k+1] > t[k]`` for consecutive samples ``k, k+1`` of the same episode (the first
+        sample of an episode is not compared with the last of the previous one). Only a
+        failing block is searched for the first offending element.
+
+        Raises:
+            DatasetError: naming the file, the array, the episode (name, env, traj), the
+                sample and, for ``(N, k)`` arrays, the column.
+        """
+        keys = list(self._index.arrays) if fields is None else list(fields)
+        unknown = [k for k in keys if k not in self._index.arrays]
+        if unknown:
+            raise DatasetError(f"{self.path}: no array(s) {', '.join(unknown)}")
+        n = self.num_samples
+        starts = self._index.offsets[:-1]
+        with _h5_errors(self.path):
+            data = self._file["data"]
+            for key in keys:
+                ds = data[key]
+                width = int(np.prod(ds.shape[1:], dtype=np.int64))
+                rows = max(1, _CHECK_BLOCK_BYTES // max(1, width * ds.dtype.itemsize))
+                buf = np.empty((min(rows, n), *ds.shape[1:]), dtype=ds.dtype)
+                previous: float | None = None  # last t of the block before
+                for a in range(0, n, rows):
+                    b = min(a + rows, n)
+                    block = buf[: b - a]
+                    ds.read_direct(block, source_sel=np.s_[a:b], dest_sel=np.s_[0 : b - a])
+                    if not np.isfinite(block).all():
+                        self._raise_non_finite(key, block, a)
+                    if key == "t":
+                        self._check_increasing(block, a, previous, starts)
+                        previous = float(block[-1])
+
+    def _raise_non_finite(self, key: str, block: np.ndarray, a: int) -> NoReturn:
+        bad = ~np.isfinite(block.reshape(block.shape[0], -1))
+        r = int(np.flatnonzero(bad.any(axis=1))[0])
+        col = int(np.flatnonzero(bad[r])[0])
+        value = float(block.reshape(block.shape[0], -1)[r, col])
+        what = "NaN" if np.isnan(value) else "+inf" if value > 0 else "-inf"
+        column = f", column {col}" if block.ndim > 1 else ""
+        raise DatasetError(
+            f"{self.path}: array '{key}' holds {what} in "
+            f"{self._where(a + r)}{column}; re-collect the data or drop that episode"
+        )
+
+    def _check_increasing(
+        self, t: np.ndarray, a: int, previous: float | None, starts: np.ndarray
+    ) -> None:
+        # step[k] = t[a + k] - t[a + k - 1]; rows that start an episode are not compared.
+        step = np.diff(t, prepend=np.nan if previous is None else previous)
+        ok = step > 0.0
+        first = starts[(starts >= a) & (starts < a + t.size)] - a
+        ok[first] = True
+        if not ok.all():
+            k = int(np.flatnonzero(~ok)[0])
+            before = float(previous) if k == 0 and previous is not None else float(t[k - 1])
+            raise DatasetError(
+                f"{self.path}: array 't' does not increase in {self._where(a + k)}: "
+                f"{before!r} s, then {float(t[k])!r} s; re-collect the data or drop that "
+                "episode"
+            )
+
     def load_arrays(
         self,
         fields: Sequence[str],
@@ -1093,11 +1364,13 @@ def write_log(
     if train_envs is not None and val_envs is not None:
         split = (_env_array(train_envs, "train_envs"), _env_array(val_envs, "val_envs"))
         _check_split(*split, {ep.env_id for ep in episodes}, str(p), exact=False)
-    p.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_name(p)
-    with _removing_on_error(tmp):
-        _write_file(tmp, file_attrs, episodes, split)
-        _commit(tmp, p)
+    with _write_errors(p, "free some space and run it again"):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_tmp(p.parent, p.name)
+        with _removing_on_error(tmp):
+            _write_file(tmp, file_attrs, episodes, split)
+            _commit(tmp, p, synced=True)
     return p
 
 
@@ -1154,11 +1427,12 @@ class DatasetBuilder:
                     f"continue it or --force to discard it"
                 )
             self._discard_partial()
-        self.partial_dir.mkdir(parents=True)
         tmp = _tmp_name(meta)
-        with _removing_on_error(tmp):
-            tmp.write_text(json.dumps(file_attrs.to_json_dict(), indent=2, sort_keys=True))
-            _commit(tmp, meta)
+        with _write_errors(meta, "free some space and run it again"):
+            self.partial_dir.mkdir(parents=True)
+            with _removing_on_error(tmp):
+                tmp.write_text(json.dumps(file_attrs.to_json_dict(), indent=2, sort_keys=True))
+                _commit(tmp, meta)
 
     def _discard_partial(self) -> None:
         # Refuse to delete a directory that this builder did not create.
@@ -1195,6 +1469,9 @@ class DatasetBuilder:
             )
         # The final file keeps the time at which the collection began.
         self.attrs = replace(self.attrs, created=str(stored.get("created", self.attrs.created)))
+        # Shards (and a merge) of a writer that was killed cannot be finished; drop them.
+        _remove_stale_tmp(self.partial_dir)
+        _remove_stale_tmp(self.final_path.parent, self.final_path.name)
 
     def _shard_path(self, env_id: int) -> Path:
         return self.partial_dir / f"env_{env_id:04d}.h5"
@@ -1226,9 +1503,9 @@ class DatasetBuilder:
         if not self.partial_dir.is_dir():
             raise DatasetError(f"{self.partial_dir} is gone; was the dataset finalized?")
         tmp = _tmp_name(shard)
-        with _removing_on_error(tmp):
+        with _write_errors(shard, _RESUME_HINT), _removing_on_error(tmp):
             _write_file(tmp, self.attrs, episodes, None)
-            _commit(tmp, shard)
+            _commit(tmp, shard, synced=True)
         return shard
 
     def finalize(self, train_envs: Iterable[int], val_envs: Iterable[int]) -> Path:
@@ -1269,9 +1546,19 @@ class DatasetBuilder:
             [[0]] + [t["offsets"][1:] + s for t, s in zip(tables, starts[:-1], strict=True)]
         ).astype(np.int64)
 
-        tmp = self.final_path.with_name(self.final_path.name + ".tmp")
-        with _removing_on_error(tmp):
-            with h5py.File(tmp, "w") as dst:
+        tmp = _tmp_name(self.final_path)
+        with _write_errors(self.final_path, _RESUME_HINT), _removing_on_error(tmp):
+            # The merged file holds what the shards hold; refusing up front when it cannot
+            # fit avoids filling the disk (and other writers' disks) for nothing.
+            needed = sum(s.stat().st_size for s in shards)
+            free = shutil.disk_usage(self.final_path.parent).free
+            if free < needed:
+                raise OSError(
+                    errno.ENOSPC,
+                    f"{os.strerror(errno.ENOSPC)} (the merged file needs about "
+                    f"{needed / 1e6:.1f} MB, {free / 1e6:.1f} MB are free)",
+                )
+            with _h5_create(tmp) as (dst, sink):
                 _write_root_attrs(dst, self.attrs)
                 table = dst.create_group("episodes")
                 for key, col in merged.items():
@@ -1288,12 +1575,14 @@ class DatasetBuilder:
                 }
                 # Pass 2: one bulk read and write per shard and array.
                 for shard, a, b in zip(shards, starts[:-1], starts[1:], strict=True):
+                    if sink.failed:
+                        break  # the disk is full: stop feeding the overlay
                     with _h5_errors(shard), h5py.File(shard, "r") as src:
                         for key, ds in out.items():
                             ds[int(a) : int(b)] = src["data"][key][()]
                 _write_split(dst, train, val)
             validate_dataset(tmp)
-            _commit(tmp, self.final_path)
+            _commit(tmp, self.final_path, synced=True)
         shutil.rmtree(self.partial_dir)
         return self.final_path
 

@@ -127,9 +127,15 @@ def _windows(
 def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) -> TrainingData:
     """Read the train/val windows of a collected dataset and check it fits the model.
 
+    Every array is checked for NaN/inf and ``t`` for increasing time stamps within each
+    episode first (:meth:`~cadelac.io.dataset.Dataset.check_values`, one blockwise pass over
+    the file): one bad sample would otherwise turn the normalisation statistics, the
+    self-motion table (an SVD of the Jacobian) and every loss into NaN.
+
     Raises:
         DatasetError: not a dataset, wrong schema version, joint count different from the
-            model's, no split, or a split without any full window.
+            model's, no split, a split without any full window, or a non-finite sample or
+            non-increasing ``t`` (naming the array and the episode).
     """
     with open_dataset(path) as ds:
         attrs = ds.attrs
@@ -147,6 +153,7 @@ def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) ->
             )
         if not ds.has_split:
             raise DatasetError(f"{path}: has no train/val split of environments")
+        ds.check_values()
         train_envs = tuple(int(e) for e in ds.train_envs)
         val_envs = tuple(int(e) for e in ds.val_envs)
     if not val_envs:
