@@ -4,13 +4,25 @@ Reads ``eval_results.json`` (and ``episodes.h5`` for the figures) of each direct
 them by scenario, and writes ``report.md``, ``*.csv`` tables and PNG figures. In every table
 the best controller per column is marked (``**bold**`` in Markdown, ``*`` in CSV).
 End-effector RMSE reduction against the nominal MPC is ``100 (1 - e_ctrl / e_nominal)`` [%].
+
+Every results file is checked against ``docs/eval_results.md`` before anything is written
+(:func:`check_results`), and the outputs are rendered into a staging directory and moved
+into place only when all of them exist, so a bad input or a full disk leaves the report
+directory as it was.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import math
+import os
+import re
+import shutil
+import tempfile
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,6 +32,13 @@ import numpy as np
 
 from cadelac.errors import CadelacError
 from cadelac.evaluate.runner import RESULTS_FILE
+
+RESULTS_FORMAT = "cadelac-eval-results"
+"""Value of the ``format`` key of ``eval_results.json``."""
+RESULTS_VERSION = 1
+"""Newest ``version`` of ``eval_results.json`` this code reads."""
+LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")
+"""Extra arrays of ``episodes.h5`` that the figures draw."""
 
 
 @dataclass
@@ -57,21 +76,220 @@ class Table:
         return out
 
 
+# Names that become file names (scenario, mode) or table rows (controller): no path
+# separators, no Markdown/CSV structure, so a hostile file cannot write outside --out.
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+
+
+def _shown(value: Any) -> str:
+    """A JSON value as a short phrase for an error line (containers by kind only)."""
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    text = json.dumps(value)  # null, true, "text", 1.5, NaN: as the file spells them
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+class _Check:
+    """Type checks of one JSON document; every failure names the file and the key path."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, key: str, expected: str, value: Any) -> CadelacError:
+        return CadelacError(f"{self.path}: '{key}' must be {expected}, got {_shown(value)}")
+
+    def get(self, obj: dict[str, Any], key: str, where: str) -> Any:
+        if key not in obj:
+            raise CadelacError(f"{self.path}: missing key '{where}{key}'")
+        return obj[key]
+
+    def obj(self, obj: dict[str, Any], key: str, where: str = "") -> dict[str, Any]:
+        v = self.get(obj, key, where)
+        if not isinstance(v, dict):
+            raise self.fail(where + key, "an object", v)
+        return v
+
+    def string(self, obj: dict[str, Any], key: str, where: str = "", *, name: bool = False) -> str:
+        v = self.get(obj, key, where)
+        if not isinstance(v, str) or not v:
+            raise self.fail(where + key, "a non-empty string", v)
+        if name and not _NAME_RE.match(v):
+            raise self.fail(where + key, "a name of letters, digits and _.+- (at most 64)", v)
+        return v
+
+    def integer(self, obj: dict[str, Any], key: str, where: str = "", *, lo: int = 0) -> int:
+        v = self.get(obj, key, where)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise self.fail(where + key, f"an integer >= {lo}", v)
+        return v
+
+    def number(self, obj: dict[str, Any], key: str, where: str = "") -> float:
+        """A finite number >= 0 (every metric of the format is an RMSE, a time or a mass)."""
+        v = self.get(obj, key, where)
+        return self._number(v, where + key)
+
+    def _number(self, v: Any, key: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.fail(key, "a number", v)
+        if not math.isfinite(v):
+            raise CadelacError(f"{self.path}: '{key}' is {v} (must be a finite number)")
+        if v < 0:
+            raise self.fail(key, "a number >= 0", v)
+        return float(v)
+
+    def numbers(self, obj: dict[str, Any], key: str, n: int, where: str = "") -> list[float]:
+        v = self.get(obj, key, where)
+        if not isinstance(v, list) or len(v) != n:
+            raise self.fail(where + key, f"a list of {n} numbers (one per joint)", v)
+        return [self._number(x, f"{where}{key}[{j}]") for j, x in enumerate(v)]
+
+
+def check_results(res: Any, path: Path) -> dict[str, Any]:
+    """Check a loaded ``eval_results.json`` against ``docs/eval_results.md``; return it.
+
+    Every documented key must be present with its type: counts are integers >= 0 (``true``
+    is not a count), metrics are finite numbers >= 0 (NaN and inf are refused: a NaN EE
+    error would make any controller look best or worst), per-joint lists have one entry
+    per name of ``joint_names``, and ``aggregate.diverged <= aggregate.episodes``. The
+    scenario, mode and controller must be plain names, because they become file names and
+    table rows.
+
+    Raises:
+        CadelacError: one line naming ``path`` and the offending key (``aggregate.ee_rmse``,
+            ``episodes[2].position_rmse[3]``, ...).
+    """
+    c = _Check(path)
+    if not isinstance(res, dict):
+        raise CadelacError(f"{path}: must hold a JSON object (the eval results), got {_shown(res)}")
+    if res.get("format") != RESULTS_FORMAT:
+        raise CadelacError(f"{path}: not a cadelac eval results file")
+    version = c.integer(res, "version", lo=1)
+    if version > RESULTS_VERSION:
+        raise CadelacError(
+            f"{path}: results version {version} is newer than supported {RESULTS_VERSION}; "
+            "upgrade cadelac"
+        )
+    c.string(res, "cadelac_version")
+    for key in ("controller", "scenario", "mode"):
+        c.string(res, key, name=True)
+    c.string(res, "robot")
+    if c.get(res, "run_dir", "") is not None:
+        c.string(res, "run_dir")
+    c.obj(res, "config")
+    joints = c.get(res, "joint_names", "")
+    if (
+        not isinstance(joints, list)
+        or not joints
+        or not all(isinstance(j, str) and j for j in joints)
+    ):
+        raise c.fail("joint_names", "a non-empty list of joint names", joints)
+    nq = len(joints)
+
+    agg = c.obj(res, "aggregate")
+    n_eps = c.integer(agg, "episodes", "aggregate.", lo=1)
+    diverged = c.integer(agg, "diverged", "aggregate.")
+    if diverged > n_eps:
+        raise c.fail("aggregate.diverged", f"<= aggregate.episodes = {n_eps}", diverged)
+    c.integer(agg, "fallbacks", "aggregate.")
+    for key in ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual"):
+        c.numbers(agg, key, nq, "aggregate.")
+    c.number(agg, "ee_rmse", "aggregate.")
+
+    timing = c.obj(res, "timing_ms")
+    for part in ("total", "model"):
+        t = c.obj(timing, part, "timing_ms.")
+        for key in ("p50", "p99", "max", "mean"):
+            c.number(t, key, f"timing_ms.{part}.")
+        c.integer(t, "deadline_misses", f"timing_ms.{part}.")
+    if c.number(timing, "deadline_ms", "timing_ms.") <= 0:
+        raise c.fail("timing_ms.deadline_ms", "a period > 0 ms", timing["deadline_ms"])
+
+    for status in c.obj(res, "solver_status"):
+        c.integer(res["solver_status"], status, "solver_status.")
+    c.number(res, "wall_seconds")
+
+    episodes = c.get(res, "episodes", "")
+    if not isinstance(episodes, list) or len(episodes) != n_eps:
+        raise c.fail("episodes", f"a list of aggregate.episodes = {n_eps} episodes", episodes)
+    for i, ep in enumerate(episodes):
+        where = f"episodes[{i}]."
+        if not isinstance(ep, dict):
+            raise c.fail(where[:-1], "an object", ep)
+        c.string(ep, "name", where)
+        for key in ("env_id", "traj_id", "samples", "fallbacks"):
+            c.integer(ep, key, where)
+        c.number(ep, "payload_mass", where)
+        if not isinstance(c.get(ep, "diverged", where), bool):
+            raise c.fail(where + "diverged", "true or false", ep["diverged"])
+        for key in ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual"):
+            c.numbers(ep, key, nq, where)
+        c.number(ep, "ee_rmse", where)
+    return res
+
+
 def load_results(dirs: list[Path]) -> list[dict[str, Any]]:
+    """Read and check the ``eval_results.json`` of each directory (or file) in ``dirs``.
+
+    Results that share a scenario and mode become one table and must have the same joints;
+    one controller may appear once per scenario and mode (a second one would silently
+    replace the first).
+
+    Raises:
+        CadelacError: a missing, unreadable, non-JSON or malformed file (see
+            :func:`check_results`), or results that cannot share a table.
+    """
     out = []
+    seen: dict[tuple[str, str, str], Path] = {}
+    joints: dict[tuple[str, str], tuple[Path, list[str]]] = {}
     for d in dirs:
         f = d / RESULTS_FILE if d.is_dir() else d
         if not f.is_file():
             raise CadelacError(f"{d}: no {RESULTS_FILE} (is it a `cadelac eval` output?)")
         try:
-            res = json.loads(f.read_text())
+            # NaN and Infinity are not JSON; Python's parser accepts them, check_results
+            # refuses them by key.
+            res = json.loads(f.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise CadelacError(f"{f}: not valid JSON (not UTF-8 text: {exc.reason})") from None
         except ValueError as exc:
             raise CadelacError(f"{f}: not valid JSON ({exc})") from None
-        if res.get("format") != "cadelac-eval-results":
-            raise CadelacError(f"{f}: not a cadelac eval results file")
+        except OSError as exc:
+            raise CadelacError(f"{f}: cannot read it ({exc.strerror or exc})") from None
+        check_results(res, f)
+        key = (res["scenario"], res["mode"], res["controller"])
+        if key in seen:
+            raise CadelacError(
+                f"{f}: controller '{key[2]}' on {key[0]} ({key[1]}) is also in {seen[key]}; "
+                "compare one result per controller and scenario"
+            )
+        seen[key] = f
+        first = joints.setdefault(key[:2], (f, res["joint_names"]))
+        if first[1] != res["joint_names"]:
+            raise CadelacError(
+                f"{f}: joint_names differ from those of {first[0]} for {key[0]} ({key[1]}); "
+                "compare results of the same arm"
+            )
         res["_dir"] = str(f.parent)
         out.append(res)
     return out
+
+
+def _check_logs(results: list[dict[str, Any]]) -> None:
+    """The ``episodes.h5`` the figures read must be eval logs with :data:`LOG_ARRAYS`."""
+    from cadelac.io.dataset import open_dataset
+
+    for r in results:
+        log = Path(r["_dir"]) / "episodes.h5"
+        if log.is_file():
+            with open_dataset(log) as ds:
+                missing = [k for k in LOG_ARRAYS if k not in ds.array_names]
+            if missing:
+                raise CadelacError(
+                    f"{log}: lacks array(s) {', '.join(missing)}; is it a `cadelac eval` log? "
+                    "(--no-figures skips the figures)"
+                )
 
 
 def paper_tables() -> dict[str, Any]:
@@ -294,14 +512,49 @@ def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     return figs
 
 
+@contextlib.contextmanager
+def _write_errors(out_dir: Path) -> Iterator[None]:
+    try:
+        yield
+    except OSError as e:
+        where = e.filename or out_dir
+        reason = e.strerror or str(e)
+        code = f" (errno {e.errno})" if e.errno is not None else ""
+        raise CadelacError(f"{where}: cannot write the report: {reason}{code}") from None
+
+
 def compare(
     dirs: list[Path], out_dir: Path, *, figures: bool = True
 ) -> tuple[dict[str, list[Table]], Path]:
+    """Check every input, then write ``report.md``, the CSVs and (``figures``) the PNGs.
+
+    The outputs are rendered into a staging directory inside ``out_dir`` and renamed into
+    place once all exist; on any error the staging directory is removed (and ``out_dir``
+    too, when this call created it), so nothing half-written is left.
+
+    Raises:
+        CadelacError: a bad input (see :func:`load_results`), or ``out_dir`` cannot be
+            written (naming the path and the reason, e.g. no space left on device).
+    """
     results = load_results(dirs)
-    out_dir.mkdir(parents=True, exist_ok=True)
     tables = build_tables(results)
-    figs = make_figures(results, out_dir) if figures else []
-    write_csv(tables, out_dir)
-    report = out_dir / "report.md"
-    write_markdown(tables, report, [str(f) for f in figs])
-    return tables, report
+    if figures:
+        _check_logs(results)
+    created = not out_dir.exists()
+    with _write_errors(out_dir):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".compare-", dir=out_dir))
+        try:
+            figs = make_figures(results, stage) if figures else []
+            write_csv(tables, stage)
+            write_markdown(tables, stage / "report.md", [str(f) for f in figs])
+            for p in sorted(stage.iterdir()):
+                os.replace(p, out_dir / p.name)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            if created:
+                with contextlib.suppress(OSError):
+                    out_dir.rmdir()
+            raise
+        shutil.rmtree(stage, ignore_errors=True)
+    return tables, out_dir / "report.md"
