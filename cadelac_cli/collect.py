@@ -17,9 +17,8 @@ from rich.progress import (
 from rich.table import Table
 
 from cadelac.collect import CollectConfig, CollectSummary, EnvResult, collect
-from cadelac.errors import ConfigError
 from cadelac.io.paths import check_output_file
-from cadelac_cli.common import cli_errors, console, load_yaml_config
+from cadelac_cli.common import SET_HELP, check_workers, cli_errors, config_layers, console
 
 
 def build_config(file_values: dict[str, Any], flags: dict[str, Any]) -> CollectConfig:
@@ -72,6 +71,7 @@ def collect_command(
         int | None, typer.Option(help="Parallel processes [default: all cores].")
     ] = None,
     config: Annotated[Path | None, typer.Option(help="YAML file with collect config keys.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted collection.")] = False,
     force: Annotated[bool, typer.Option(help="Overwrite an existing dataset.")] = False,
 ) -> None:
@@ -85,10 +85,9 @@ def collect_command(
             "robot": robot,
             "include_unloaded": False if no_unloaded else None,
         }
-        cfg = build_config(load_yaml_config(config), flags)
+        cfg = build_config(config_layers(config, set_), flags)
         check_output_file(out)
-        if workers is not None and not 1 <= workers <= 1024:
-            raise ConfigError(f"--workers must be >= 1 and <= 1024, got {workers}")
+        check_workers(workers)
         progress = Progress(
             TextColumn("[bold]collect"),
             BarColumn(),

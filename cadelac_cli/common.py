@@ -36,6 +36,26 @@ def cli_errors() -> Iterator[None]:
         raise typer.Exit(code=130) from None
 
 
+SET_HELP = "Config key KEY=VALUE (dotted for nested keys, e.g. sim.q_noise_std=0.001); repeatable."
+
+
+MAX_WORKERS = 1024
+
+
+def check_workers(workers: int | None) -> int | None:
+    """``--workers``: ``None`` (the command's default) or 1..MAX_WORKERS processes."""
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be >= 1 and <= {MAX_WORKERS}, got {workers}")
+    return workers
+
+
+def config_layers(path: Path | None, sets: list[str] | None) -> dict[str, Any]:
+    """``--config FILE`` with ``--set KEY=VALUE`` items merged on top (nested mappings)."""
+    from cadelac.config import merge, parse_sets
+
+    return merge(load_yaml_config(path), parse_sets(sets or []))
+
+
 def load_yaml_config(path: Path | None) -> dict[str, Any]:
     """Read a YAML config file (``safe_load``); ``None`` gives an empty dict."""
     if path is None:
@@ -45,7 +65,13 @@ def load_yaml_config(path: Path | None) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+        # The first line of PyYAML's message (the problem and its position) is the useful one.
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
+        problem = getattr(exc, "problem", None) or "malformed"
+        raise ConfigError(f"config file {path} is not valid YAML: {problem}{at}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {path} cannot be read ({exc})") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

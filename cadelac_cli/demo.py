@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from cadelac.demo import run_demo
-from cadelac_cli.common import cli_errors, console
+from cadelac.io.paths import check_output_dir
+from cadelac_cli.common import check_workers, cli_errors, console
 
 
 def demo_command(
@@ -20,7 +21,8 @@ def demo_command(
 ) -> None:
     """Run the pipeline end to end and print where the report is."""
     with cli_errors():
-        rep = run_demo(out, workers=workers, force=force, log=console.print)
+        check_workers(workers)
+        rep = run_demo(check_output_dir(out), workers=workers, force=force, log=console.print)
         for s in rep.skipped:
             console.print(f"[yellow]skipped:[/] {s}")
         console.print(f"report: [bold]{rep.report}[/]", soft_wrap=True)

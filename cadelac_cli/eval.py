@@ -16,7 +16,7 @@ from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
-from cadelac_cli.common import cli_errors, console
+from cadelac_cli.common import check_workers, cli_errors, console
 
 
 def results_table(results: dict) -> Table:
@@ -116,8 +116,7 @@ def eval_command(
         )
         check_eval_seed(cfg)
         out_dir = check_output_dir(out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}")
-        if not 1 <= workers <= 1024:
-            raise ConfigError(f"--workers must be >= 1 and <= 1024, got {workers}")
+        check_workers(workers)
         progress = Progress(
             TextColumn(f"[bold]eval {controller}/{scenario}"),
             BarColumn(),

@@ -12,7 +12,7 @@ from rich.table import Table
 from cadelac.io.paths import check_output_dir
 from cadelac.train import TrainResult, train_from_cli
 from cadelac.training import EpochStats
-from cadelac_cli.common import cli_errors, console, err_console, load_yaml_config
+from cadelac_cli.common import SET_HELP, cli_errors, config_layers, console, err_console
 
 
 class RichTrainProgress:
@@ -89,6 +89,7 @@ def train_command(
     config: Annotated[
         Path | None, typer.Option(help="YAML file with training config keys.")
     ] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
     resume: Annotated[
         bool, typer.Option(help="Continue the run in --run from its last checkpoint.")
     ] = False,
@@ -96,7 +97,7 @@ def train_command(
 ) -> None:
     """Train the context-aware residual DeLaN (encoder + DeLaN jointly, Algorithm 1)."""
     with cli_errors():
-        overrides = load_yaml_config(config)
+        overrides = config_layers(config, set_)
         if not resume:
             check_output_dir(run, "--run")
         bar = RichTrainProgress() if progress else None

@@ -184,3 +184,38 @@ def test_version_flag() -> None:
     result = CliRunner().invoke(app, ["--version"])
     assert result.exit_code == 0, result.output
     assert result.output.startswith("cadelac ")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["collect", "--set", "sim.q_noise_std=nan"], "sim.q_noise_std must be a finite number"),
+        (["collect", "--set", "envs"], "--set expects KEY=VALUE"),
+        (["collect", "--set", "sim.dt=0.1"], "unknown key 'dt' in collect.sim"),
+        (["collect", "--workers", "0"], "--workers must be >= 1"),
+        (["train", "--data", "d.h5", "--set", "model.eps=-1"], "train.model.eps must be > 0"),
+        (["train", "--data", "d.h5", "--set", "lr=[1"], "--set lr: cannot read the value"),
+        (["demo", "--workers", "-2"], "--workers must be >= 1"),
+    ],
+)
+def test_set_items_are_checked_like_the_config_file(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    out = tmp_path / "out"
+    flag = {"collect": "--out", "train": "--run", "demo": "--out"}[args[0]]
+    result = CliRunner().invoke(app, [*args, flag, str(out)])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_malformed_yaml_config_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("envs: [1,\n")
+    result = CliRunner().invoke(
+        app, ["collect", "--config", str(bad), "--out", str(tmp_path / "d")]
+    )
+    assert result.exit_code == 2
+    assert "is not valid YAML" in result.output and "line 2" in result.output
+    assert len(result.output.strip().splitlines()) == 1
