@@ -183,6 +183,9 @@ def deploy_command(
         colour = "green" if d["completed"] else "bold red"
         # The real stop reason, also when an exception ended the loop (after the stop).
         console.print(f"stop: [{colour}]{escape(d['stop_reason'])}[/]{where}")
+        if d["error"] and not d["stop_reason"].startswith("error"):
+            # The stop itself failed after a guard or the watchdog had stopped the loop.
+            err_console.print(f"[bold red]then:[/] {escape(d['error'])}")
         if not d["completed"] or result.write_errors:
             raise typer.Exit(code=1)
 
