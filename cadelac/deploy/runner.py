@@ -146,7 +146,31 @@ class DeployConfig:
         try:
             return json.loads(json.dumps(plain, allow_nan=False))
         except (TypeError, ValueError) as exc:
-            raise ConfigError(f"the deploy config cannot be saved as JSON: {exc}") from None
+            where = _unstorable(plain, "")
+            raise ConfigError(
+                f"the deploy config cannot be saved as JSON: {where or exc}"
+            ) from None
+
+
+def _unstorable(value: Any, path: str) -> str | None:
+    """Where in plain data a value JSON cannot hold exactly is (``"options.x is NaN"``)."""
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            found = _unstorable(v, f"{path}.{k}" if path else str(k))
+            if found:
+                return found
+        return None
+    if isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            found = _unstorable(v, f"{path}[{i}]")
+            if found:
+                return found
+        return None
+    if isinstance(value, float) and not np.isfinite(value):
+        return f"{path} is {value}"
+    if value is None or isinstance(value, str | int | float | bool):
+        return None
+    return f"{path} is a {type(value).__name__}"
 
 
 @dataclass
@@ -504,9 +528,9 @@ def deploy(
     if not config.dry_run:
         if out_dir is not None:
             check_out_dir(out_dir, force=force)
-        attrs = _log_attrs(config, arm, spec)
         if policy is None:  # a policy object handed in is already built
             check_policy(config)
+        attrs = _log_attrs(config, arm, spec)
     if not config.dry_run and url.host and not is_loopback(url.host):
         question = (
             f"Command the {arm} at {url.host} ({url.backend}) with {config.controller} on "

@@ -1,5 +1,7 @@
 """Torque clamp and rate limit, state guards, the feed-forward watchdog."""
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -79,6 +81,12 @@ def test_config_validation() -> None:
 # --------------------------------------------------------------------------- config layer
 
 NAN, INF = float("nan"), float("inf")
+
+
+def _kw(name: str, value: Any) -> dict[str, Any]:
+    return {name: value}
+
+
 # (field, a value in range, values out of range besides NaN/±inf)
 SAFETY_FIELDS = [
     ("torque_fraction", 0.5, [0.0, -0.1, 1.01]),
@@ -94,14 +102,14 @@ SAFETY_FIELDS = [
 ]
 
 
-def _cases(fields: list[tuple[str, object, list[object]]]) -> list[tuple[str, object]]:
+def _cases(fields: list[tuple[str, Any, list[Any]]]) -> list[tuple[str, Any]]:
     return [(n, v) for n, _, bad in fields for v in [NAN, INF, -INF, *bad]]
 
 
 @pytest.mark.parametrize(("name", "value"), _cases(SAFETY_FIELDS))
 def test_safety_config_refuses_non_finite_and_out_of_range(name: str, value: float) -> None:
     with pytest.raises(ConfigError, match=name) as info:
-        SafetyConfig(**{name: value})
+        SafetyConfig(**_kw(name, value))
     if value != value:
         assert "NaN" in str(info.value)
     elif abs(value) == INF:
@@ -110,7 +118,7 @@ def test_safety_config_refuses_non_finite_and_out_of_range(name: str, value: flo
 
 @pytest.mark.parametrize(("name", "good", "_bad"), SAFETY_FIELDS)
 def test_safety_config_accepts_values_in_range(name: str, good: float, _bad: list) -> None:
-    assert getattr(SafetyConfig(**{name: good}), name) == good
+    assert getattr(SafetyConfig(**_kw(name, good)), name) == good
 
 
 @pytest.mark.parametrize(
@@ -135,7 +143,7 @@ def test_loop_config_refuses_non_finite_and_out_of_range(name: str, value: float
     from cadelac.deploy.loop import LoopConfig
 
     with pytest.raises(ConfigError, match=name):
-        LoopConfig(**{name: value})
+        LoopConfig(**_kw(name, value))
 
 
 @pytest.mark.parametrize("name", ["kp", "kd", "approach_kp", "approach_kd"])
@@ -146,12 +154,12 @@ def test_loop_gains_are_checked_per_joint(name: str, value: float) -> None:
     gains = list(getattr(LoopConfig(), name))
     gains[3] = value
     with pytest.raises(ConfigError, match=rf"{name}\[3\]"):
-        LoopConfig(**{name: tuple(gains)})
+        LoopConfig(**_kw(name, tuple(gains)))
     with pytest.raises(ConfigError, match="one value per joint"):
-        LoopConfig(**{name: getattr(LoopConfig(), name)[:6]})
+        LoopConfig(**_kw(name, getattr(LoopConfig(), name)[:6]))
 
 
-DEPLOY_FIELDS = [
+DEPLOY_FIELDS: list[tuple[str, Any, list[Any]]] = [
     ("time_scale", 2.0, [0.5, -1.0, 101.0]),
     ("duration", 1.0, [0.0, -1.0, 1e9]),
     ("episode", 1, [-1, 10_001, 1.5]),
