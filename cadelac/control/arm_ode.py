@@ -199,6 +199,9 @@ class ArmODE:
             I = m.inertias[i]
             h.update(np.r_[I.mass, np.asarray(I.lever), np.asarray(I.inertia).ravel()].tobytes())
         h.update(np.asarray(m.gravity.linear).tobytes())
+        armature = np.asarray(m.armature, dtype=float)
+        if np.any(armature != 0.0):  # keeps the cache key of the ideal (armature-free) arm
+            h.update(b"armature" + armature.tobytes())
         h.update(np.asarray(m.frames[self.nominal.ee_frame_id].placement.homogeneous).tobytes())
         h.update(
             str(m.parents.tolist() if hasattr(m.parents, "tolist") else list(m.parents)).encode()

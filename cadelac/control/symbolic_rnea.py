@@ -20,7 +20,12 @@ compiled model serves both the nominal and the oracle controllers:
 
 where ``(R_f, p_f)`` is the EE frame's placement in its parent joint frame.
 
-Result: ``tau = H(q) qdd + C(q, qd) qd + g(q)`` [N·m] (tested against ``pin.rnea``).
+The reflected rotor inertia of each joint (Pinocchio's ``model.armature``, ``a_i`` [kg·m²])
+adds ``a_i qdd_i`` to joint ``i``'s torque, i.e. ``diag(a)`` to ``H`` (as ``pin.rnea``/``crba``
+do); with zero armature the expression is exactly the rigid-body one.
+
+Result: ``tau = (H(q) + diag(a)) qdd + C(q, qd) qd + g(q)`` [N·m] (tested against
+``pin.rnea``).
 """
 
 from __future__ import annotations
@@ -146,9 +151,12 @@ def rnea_expression(
         f.append(fi)
         n.append(ni)
 
+    armature = np.asarray(model.armature, dtype=float)
     tau = [ca.SX(0.0)] * nq
     for i in reversed(range(nq)):
         tau[i] = n[i][axes[i]]
+        if armature[i] != 0.0:  # no extra node for an ideal joint (same code, same cache key)
+            tau[i] = tau[i] + float(armature[i]) * qdd[i]
         if parents[i] != 0:
             k = parents[i] - 1
             Rf = ca.mtimes(R[i], f[i])

@@ -24,6 +24,7 @@ from functools import cache
 from pathlib import Path
 
 from cadelac.errors import ConfigError
+from cadelac.robot.joints import FR3_JOINT_DYNAMICS
 from cadelac.robot.spec import RobotSpec, register_robot
 
 FR3_Q_MIN = (-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159)
@@ -75,4 +76,5 @@ def fr3() -> RobotSpec:
         qd_max=FR3_QD_MAX,
         tau_max=FR3_TAU_MAX,
         q0=FR3_Q0,
+        joints=FR3_JOINT_DYNAMICS,
     )

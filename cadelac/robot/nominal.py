@@ -42,12 +42,22 @@ def build_pinocchio_model(spec: RobotSpec) -> pin.Model:
 
 
 class NominalModel:
-    """Rigid-body dynamics of ``spec`` (optionally with a point-mass payload at the EE)."""
+    """Rigid-body dynamics of ``spec`` (optionally with a point-mass payload at the EE).
 
-    def __init__(self, spec: RobotSpec, payload: Payload = NO_PAYLOAD) -> None:
+    With ``armature=True`` the joints' known rotor inertia (``spec.joint_dynamics.armature``
+    [kg·m²]) is Pinocchio's ``model.armature``, so RNEA, CRBA and ABA all use
+    ``H(q) + diag(a)``; friction is never part of it (that is for the residual to learn).
+    """
+
+    def __init__(
+        self, spec: RobotSpec, payload: Payload = NO_PAYLOAD, *, armature: bool = False
+    ) -> None:
         self.spec = spec
         self.payload = payload
+        self.has_armature = armature
         model = build_pinocchio_model(spec)
+        if armature:
+            model.armature = np.asarray(spec.joint_dynamics.armature, dtype=float)
         if not model.existFrame(spec.ee_frame):
             raise ValueError(f"{spec.name}: no frame {spec.ee_frame!r} in the URDF")
         self.ee_frame_id = model.getFrameId(spec.ee_frame)
@@ -64,7 +74,7 @@ class NominalModel:
 
     def with_payload(self, payload: Payload) -> NominalModel:
         """The same arm with ``payload`` appended to the last link (the 'oracle' model)."""
-        return NominalModel(self.spec, payload)
+        return NominalModel(self.spec, payload, armature=self.has_armature)
 
     # --- single-state dynamics -------------------------------------------------------------
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:

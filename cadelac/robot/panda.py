@@ -10,6 +10,7 @@ import importlib.metadata
 from functools import cache
 from pathlib import Path
 
+from cadelac.robot.joints import PANDA_JOINT_DYNAMICS
 from cadelac.robot.spec import RobotSpec, register_robot
 
 PANDA_Q_MIN = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
@@ -48,4 +49,5 @@ def panda() -> RobotSpec:
         qd_max=PANDA_QD_MAX,
         tau_max=PANDA_TAU_MAX,
         q0=PANDA_Q0,
+        joints=PANDA_JOINT_DYNAMICS,
     )

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from cadelac.errors import UnknownRobotError
+from cadelac.robot.joints import JointDynamics
 
 
 def _as_array(x: tuple[float, ...]) -> np.ndarray:
@@ -34,6 +35,9 @@ class RobotSpec:
         qd_max: joint velocity limits (symmetric), shape (nq,) [rad/s].
         tau_max: joint torque limits (symmetric), shape (nq,) [N·m].
         q0: nominal home configuration, shape (nq,) [rad].
+        locked_joints: URDF joints held at zero (e.g. the fingers).
+        joints: identified armature, damping and friction per joint
+            (:mod:`cadelac.robot.joints`); ``None``: ideal joints.
     """
 
     name: str
@@ -46,9 +50,12 @@ class RobotSpec:
     tau_max: tuple[float, ...]
     q0: tuple[float, ...]
     locked_joints: tuple[str, ...] = field(default_factory=tuple)
+    joints: JointDynamics | None = None
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
+        if self.joints is not None:
+            self.joints.check_joints(n, self.name)
         for attr in ("q_min", "q_max", "qd_max", "tau_max", "q0"):
             if len(getattr(self, attr)) != n:
                 raise ValueError(
@@ -80,6 +87,11 @@ class RobotSpec:
     @property
     def q_home(self) -> np.ndarray:
         return _as_array(self.q0)
+
+    @property
+    def joint_dynamics(self) -> JointDynamics:
+        """The identified joint model, or ideal joints when the spec has none."""
+        return self.joints if self.joints is not None else JointDynamics.ideal(self.nq)
 
 
 _REGISTRY: dict[str, Callable[[], RobotSpec]] = {}

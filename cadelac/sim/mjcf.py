@@ -43,8 +43,10 @@ def build_mjcf(
     *,
     timestep: float = 1e-3,
     integrator: str = "Euler",
-    joint_damping: float = 0.0,
-    joint_frictionloss: float = 0.0,
+    joint_damping: float | np.ndarray = 0.0,
+    joint_frictionloss: float | np.ndarray = 0.0,
+    joint_range: tuple[np.ndarray, np.ndarray] | None = None,
+    torque_limit: np.ndarray | None = None,
     pendulum: bool = False,
 ) -> str:
     """MJCF text of ``model`` with a payload body at frame ``ee_frame_id``.
@@ -54,11 +56,20 @@ def build_mjcf(
         ee_frame_id: the frame where the payload is welded.
         timestep: physics step [s].
         integrator: MuJoCo integrator name (``Euler``, ``RK4``, ``implicitfast``).
-        joint_damping: viscous damping per joint [N·m·s/rad] (an unmodelled effect; 0 = none).
-        joint_frictionloss: dry friction per joint [N·m] (an unmodelled effect; 0 = none).
+        joint_damping: viscous damping [N·m·s/rad], one value or one per joint (0 = none).
+        joint_frictionloss: dry friction [N·m], one value or one per joint (0 = none).
+        joint_range: ``(q_min, q_max)`` [rad] as MuJoCo limit constraints (None: unlimited).
+        torque_limit: symmetric actuator force range per joint [N·m] (None: unlimited).
+
+    The joints' armature is the Pinocchio model's ``model.armature`` [kg·m²], so a nominal
+    model with rotor inertia and its simulated world agree by construction.
         pendulum: also hang a passive 2-DOF pendulum from the payload body (see
             :mod:`cadelac.sim.pendulum`); without it the text is exactly as before.
     """
+    nq = model.njoints - 1
+    damping = np.broadcast_to(np.asarray(joint_damping, dtype=float), (nq,))
+    friction = np.broadcast_to(np.asarray(joint_frictionloss, dtype=float), (nq,))
+    armature = np.asarray(model.armature, dtype=float)
     children: dict[int, list[int]] = {i: [] for i in range(model.njoints)}
     for j in range(1, model.njoints):
         children[int(model.parents[j])].append(j)
@@ -68,12 +79,18 @@ def build_mjcf(
         placement = model.jointPlacements[j]
         inertia = model.inertias[j]
         I = inertia.inertia
+        k = j - 1
+        if joint_range is None:
+            limit = 'limited="false"'
+        else:
+            limit = f'limited="true" range="{joint_range[0][k]:.17g} {joint_range[1][k]:.17g}"'
+        extra = f' armature="{armature[k]:.17g}"' if armature[k] != 0.0 else ""
         lines = [
             f'{indent}<body name="{model.names[j]}_body" pos="{_fmt(placement.translation)}" '
             f'quat="{_fmt(_quat_wxyz(placement.rotation))}">',
             f'{indent}  <joint name="{model.names[j]}" type="hinge" '
             f'axis="{_fmt(_joint_axis(model.joints[j]))}" '
-            f'damping="{joint_damping}" frictionloss="{joint_frictionloss}" limited="false"/>',
+            f'damping="{damping[k]:.17g}" frictionloss="{friction[k]:.17g}" {limit}{extra}/>',
             f'{indent}  <inertial pos="{_fmt(inertia.lever)}" mass="{inertia.mass:.17g}" '
             f'fullinertia="{_fmt([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])}"/>',
         ]
@@ -105,9 +122,16 @@ def build_mjcf(
         return "\n".join(lines)
 
     roots = "\n".join(body_xml(c, "    ") for c in children[0])
+
+    def force_range(j: int) -> str:
+        if torque_limit is None:
+            return 'ctrllimited="false"'
+        t = float(torque_limit[j - 1])
+        return f'ctrllimited="false" forcelimited="true" forcerange="{-t:.17g} {t:.17g}"'
+
     actuators = "\n".join(
         f'    <motor name="{model.names[j]}_motor" joint="{model.names[j]}" gear="1" '
-        'ctrllimited="false"/>'
+        f"{force_range(j)}/>"
         for j in range(1, model.njoints)
     )
     g = model.gravity.linear

@@ -10,7 +10,7 @@ control period (zero-order hold, 50 Hz by default). The payload (mass [kg], cent
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import mujoco
 import numpy as np
@@ -29,6 +29,7 @@ from cadelac.sim.pendulum import (
 )
 
 INTEGRATORS = ("Euler", "RK4", "implicitfast", "implicit")
+World = Literal["ideal", "realistic"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,12 @@ class SimConfig:
         joint_frictionloss: unmodelled dry joint friction [N·m].
         pendulum: add the passive pendulum's two hinges below the EE (massless until
             :meth:`ArmSim.set_pendulum`); False keeps the model exactly the plain arm.
+        world: ``"ideal"``: the URDF's rigid bodies only (no rotor inertia, friction, joint
+            or torque limits), the simulator of the project so far. ``"realistic"``: the
+            robot spec's identified joint model (:mod:`cadelac.robot.joints`: armature,
+            viscous damping and Coulomb friction per joint), its position limits as MuJoCo
+            limit constraints and its torque limits at the actuators; ``joint_damping`` and
+            ``joint_frictionloss`` then add to the identified values.
     """
 
     physics_dt: float = bounded(1e-3, gt=0.0, le=0.1)
@@ -55,6 +62,7 @@ class SimConfig:
     joint_damping: float = bounded(0.0, ge=0.0, le=1000.0)
     joint_frictionloss: float = bounded(0.0, ge=0.0, le=1000.0)
     pendulum: bool = False
+    world: World = "ideal"
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -96,16 +104,34 @@ class ArmSim:
     ) -> None:
         self.spec = spec
         self.config = config or SimConfig()
-        nominal = nominal or NominalModel(spec)
-        xml = build_mjcf(
-            nominal.model,
-            nominal.ee_frame_id,
-            timestep=self.config.physics_dt,
-            integrator=self.config.integrator,
-            joint_damping=self.config.joint_damping,
-            joint_frictionloss=self.config.joint_frictionloss,
-            pendulum=self.config.pendulum,
-        )
+        cfg = self.config
+        if cfg.world == "realistic":
+            # The world is the real arm whatever model the controller uses: rotor inertia,
+            # friction and limits come from the robot spec.
+            joints = spec.joint_dynamics
+            world = NominalModel(spec, armature=True)
+            xml = build_mjcf(
+                world.model,
+                world.ee_frame_id,
+                timestep=cfg.physics_dt,
+                integrator=cfg.integrator,
+                joint_damping=np.asarray(joints.damping) + cfg.joint_damping,
+                joint_frictionloss=np.asarray(joints.frictionloss) + cfg.joint_frictionloss,
+                joint_range=(spec.q_lower, spec.q_upper),
+                torque_limit=spec.tau_limit,
+                pendulum=cfg.pendulum,
+            )
+        else:
+            nominal = nominal or NominalModel(spec)
+            xml = build_mjcf(
+                nominal.model,
+                nominal.ee_frame_id,
+                timestep=cfg.physics_dt,
+                integrator=cfg.integrator,
+                joint_damping=cfg.joint_damping,
+                joint_frictionloss=cfg.joint_frictionloss,
+                pendulum=cfg.pendulum,
+            )
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self._payload_id = self.model.body(PAYLOAD_BODY).id
