@@ -508,6 +508,10 @@ def _write_errors(path: Path, hint: str) -> Iterator[None]:
         raise DatasetError(f"{path}: cannot write: {reason}{code}; {hint}") from e
 
 
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 100_000 else f"{n / 1e3:.0f} kB"
+
+
 def _tmp_name(path: Path) -> Path:
     # The pid keeps concurrent writers apart; the suffix keeps tmp files out of shard listings.
     return path.with_name(f"{path.name}.tmp-{os.getpid()}")
@@ -1556,7 +1560,7 @@ class DatasetBuilder:
                 raise OSError(
                     errno.ENOSPC,
                     f"{os.strerror(errno.ENOSPC)} (the merged file needs about "
-                    f"{needed / 1e6:.1f} MB, {free / 1e6:.1f} MB are free)",
+                    f"{_size(needed)}, {_size(free)} are free)",
                 )
             with _h5_create(tmp) as (dst, sink):
                 _write_root_attrs(dst, self.attrs)
