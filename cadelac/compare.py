@@ -134,7 +134,7 @@ class _Check:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.fail(key, "a number", v)
         if not math.isfinite(v):
-            raise CadelacError(f"{self.path}: '{key}' is {v} (must be a finite number)")
+            raise CadelacError(f"{self.path}: '{key}' is {_shown(v)} (must be a finite number)")
         if v < 0:
             raise self.fail(key, "a number >= 0", v)
         return float(v)

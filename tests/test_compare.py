@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
+import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -202,3 +205,220 @@ def test_cli_compare_without_results_exits_2(tmp_path: Path) -> None:
     assert r.exit_code == 2
     assert f"{empty}: no eval_results.json" in r.output
     assert "Traceback" not in r.output
+
+
+# --------------------------------------------------------------------------- malformed inputs
+
+JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+
+
+def valid_result(controller: str = "nominal", scenario: str = "chirp") -> dict[str, Any]:
+    """A small, complete results document of the documented format (docs/eval_results.md)."""
+
+    def per_joint() -> list[float]:  # a fresh list each time: tests edit them one by one
+        return [0.01 * (j + 1) for j in range(7)]
+
+    timing = {"p50": 1.0, "p99": 2.0, "max": 3.0, "mean": 1.1, "deadline_misses": 0}
+    episode = {
+        "name": "e001_t000",
+        "env_id": 1,
+        "traj_id": 0,
+        "payload_mass": 1.5,
+        "samples": 30,
+        "diverged": False,
+        "position_rmse": per_joint(),
+        "velocity_rmse": per_joint(),
+        "residual_rmse": per_joint(),
+        "residual_rms_actual": per_joint(),
+        "ee_rmse": 0.02,
+        "fallbacks": 0,
+    }
+    return {
+        "format": "cadelac-eval-results",
+        "version": 1,
+        "cadelac_version": "0.1.0",
+        "controller": controller,
+        "scenario": scenario,
+        "mode": "direct",
+        "robot": "panda",
+        "run_dir": None,
+        "config": {},
+        "joint_names": JOINTS,
+        "aggregate": {
+            "episodes": 1,
+            "diverged": 0,
+            "fallbacks": 0,
+            "position_rmse": per_joint(),
+            "velocity_rmse": per_joint(),
+            "residual_rmse": per_joint(),
+            "residual_rms_actual": per_joint(),
+            "ee_rmse": 0.02,
+        },
+        "timing_ms": {"total": timing, "model": dict(timing), "deadline_ms": 20.0},
+        "solver_status": {"ok": 30},
+        "wall_seconds": 0.5,
+        "episodes": [episode],
+    }
+
+
+def _set(doc: dict[str, Any], key: str, value: Any) -> None:
+    *parents, last = key.split(".")
+    for p in parents:
+        doc = doc[int(p)] if isinstance(doc, list) else doc[p]
+    if value is DELETE:
+        del doc[last]
+    elif isinstance(doc, list):
+        doc[int(last)] = value
+    else:
+        doc[last] = value
+
+
+DELETE = object()
+VALID_TEXT = json.dumps(valid_result(), indent=2)
+
+# (file text, or a key to change and its new value) -> the message after "<file>: "
+BAD_RESULTS: list[tuple[str, Any, str]] = [
+    ("text", "[1, 2]", "must hold a JSON object (the eval results), got a list of 2"),
+    ("text", '"results"', 'must hold a JSON object (the eval results), got "results"'),
+    ("text", "", "not valid JSON (Expecting value: line 1 column 1 (char 0))"),
+    ("text", VALID_TEXT[: len(VALID_TEXT) // 2], "not valid JSON (Expecting"),
+    ("text", "{format: cadelac}", "not valid JSON (Expecting property name"),
+    ("bytes", b"\xff\xfe{}", "not valid JSON (not UTF-8 text: invalid start byte)"),
+    ("format", "other", "not a cadelac eval results file"),
+    ("version", 2, "results version 2 is newer than supported 1; upgrade cadelac"),
+    ("version", "1", "'version' must be an integer >= 1, got \"1\""),
+    ("aggregate", DELETE, "missing key 'aggregate'"),
+    ("aggregate", [], "'aggregate' must be an object, got a list of 0"),
+    ("aggregate.ee_rmse", DELETE, "missing key 'aggregate.ee_rmse'"),
+    ("aggregate.ee_rmse", float("nan"), "'aggregate.ee_rmse' is NaN (must be a finite number)"),
+    ("aggregate.ee_rmse", float("inf"), "'aggregate.ee_rmse' is Infinity (must be a finite"),
+    ("aggregate.ee_rmse", "0.02", "'aggregate.ee_rmse' must be a number, got \"0.02\""),
+    ("aggregate.episodes", True, "'aggregate.episodes' must be an integer >= 1, got true"),
+    ("aggregate.episodes", 0, "'aggregate.episodes' must be an integer >= 1, got 0"),
+    ("aggregate.diverged", 2, "'aggregate.diverged' must be <= aggregate.episodes = 1, got 2"),
+    ("aggregate.position_rmse", [0.1] * 6, "'aggregate.position_rmse' must be a list of 7"),
+    ("aggregate.velocity_rmse.3", None, "'aggregate.velocity_rmse[3]' must be a number, got null"),
+    ("aggregate.residual_rmse.0", float("-inf"), "'aggregate.residual_rmse[0]' is -Infinity"),
+    ("timing_ms.total.p50", -1.0, "'timing_ms.total.p50' must be a number >= 0, got -1.0"),
+    ("timing_ms.model.deadline_misses", DELETE, "missing key 'timing_ms.model.deadline_misses'"),
+    ("timing_ms.deadline_ms", 0.0, "'timing_ms.deadline_ms' must be a period > 0 ms, got 0.0"),
+    ("solver_status.ok", 1.5, "'solver_status.ok' must be an integer >= 0, got 1.5"),
+    ("joint_names", "q1 q2", "'joint_names' must be a non-empty list"),
+    ("scenario", "../../etc/x", "'scenario' must be a name of letters"),
+    ("controller", "", "'controller' must be a non-empty string, got \"\""),
+    ("run_dir", 5, "'run_dir' must be a non-empty string, got 5"),
+    ("wall_seconds", float("nan"), "'wall_seconds' is NaN (must be a finite number)"),
+    ("episodes", [], "'episodes' must be a list of aggregate.episodes = 1"),
+    ("episodes.0.diverged", 0, "'episodes[0].diverged' must be true or false, got 0"),
+    ("episodes.0.ee_rmse", float("nan"), "'episodes[0].ee_rmse' is NaN"),
+    ("episodes.0.position_rmse.6", "x", "'episodes[0].position_rmse[6]' must be a number"),
+]  # fmt: skip
+
+
+def write_result(path: Path, key: str, value: Any) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    f = path / "eval_results.json"
+    if key == "text":
+        f.write_text(value)
+    elif key == "bytes":
+        f.write_bytes(value)
+    else:
+        doc = valid_result()
+        _set(doc, key, value)
+        f.write_text(json.dumps(doc))  # NaN and Infinity as Python's json writes them
+    return f
+
+
+def test_the_valid_document_is_accepted(tmp_path: Path) -> None:
+    d = tmp_path / "ev"
+    write_result(d, "text", VALID_TEXT)
+    r = runner.invoke(app, ["compare", str(d), "--out", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "rep" / "report.md").is_file()
+
+
+@pytest.mark.parametrize(("key", "value", "message"), BAD_RESULTS)
+def test_malformed_results_give_one_line_and_write_nothing(
+    tmp_path: Path, key: str, value: Any, message: str
+) -> None:
+    good = tmp_path / "good"
+    write_result(good, "text", json.dumps(valid_result("lqr")))
+    f = write_result(tmp_path / "bad", key, value)
+    out = tmp_path / "rep"
+    r = runner.invoke(app, ["compare", str(good), str(f.parent), "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    (line,) = [x for x in r.output.splitlines() if x.strip()]
+    assert line.startswith(f"error: {f}: {message}"), line
+    assert not out.exists()
+    with pytest.raises(CadelacError, match="^" + re.escape(f"{f}: {message}")):
+        load_results([good, f.parent])
+
+
+def test_results_that_cannot_share_a_table_are_refused(tmp_path: Path) -> None:
+    a = write_result(tmp_path / "a", "text", json.dumps(valid_result("lqr")))
+    b = write_result(tmp_path / "b", "text", json.dumps(valid_result("lqr")))
+    with pytest.raises(CadelacError, match=f"^{re.escape(str(b))}: controller 'lqr' on chirp"):
+        load_results([a.parent, b.parent])
+    other = valid_result("nominal")
+    other["joint_names"] = JOINTS[:6]
+    for part in ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual"):
+        other["aggregate"][part] = other["aggregate"][part][:6]
+        other["episodes"][0][part] = other["episodes"][0][part][:6]
+    c = write_result(tmp_path / "c", "text", json.dumps(other))
+    with pytest.raises(CadelacError, match=f"^{re.escape(str(c))}: joint_names differ"):
+        load_results([a.parent, c.parent])
+
+
+def test_a_log_without_the_figure_arrays_is_refused_before_writing(tmp_path: Path) -> None:
+    from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, write_log
+
+    d = tmp_path / "ev"
+    write_result(d, "text", VALID_TEXT)
+    z = np.zeros((4, 7))
+    ep = EpisodeRecord(
+        env_id=1, traj_id=0, payload_mass=1.0, payload_com=np.zeros(3), seed=0, q0=np.zeros(7),
+        t=0.02 * np.arange(4), q=z, qd=z, qdd=z, qdd_true=z, tau=z, tau_nom=z, tau_res=z,
+        q_ref=z, qd_ref=z, qdd_ref=z,
+    )  # fmt: skip
+    attrs = DatasetAttrs(
+        robot="panda", dt=0.02, joint_names=JOINTS, config={}, seed=0, kind="eval-log"
+    )
+    write_log(d / "episodes.h5", attrs, [ep])
+    out = tmp_path / "rep"
+    r = runner.invoke(app, ["compare", str(d), "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert f"{d / 'episodes.h5'}: lacks array(s) tau_pred, ee_pos, ee_ref" in r.output
+    assert not out.exists()
+    assert runner.invoke(app, ["compare", str(d), "--out", str(out), "--no-figures"]).exit_code == 0
+
+
+def test_full_disk_while_writing_the_report_keeps_the_old_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import cadelac.compare as compare_mod
+
+    d = tmp_path / "ev"
+    write_result(d, "text", VALID_TEXT)
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "report.md").write_text("old report\n")
+    real = compare_mod.write_markdown
+
+    def full(tables: Any, path: Path, figures: list[str]) -> None:
+        real(tables, path, figures)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(compare_mod, "write_markdown", full)
+    r = runner.invoke(app, ["compare", str(d), "--out", str(out), "--no-figures"])
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    (line,) = [x for x in r.output.splitlines() if x.strip()]
+    assert re.fullmatch(
+        rf"error: {re.escape(str(out))}/\.compare-\w+/report\.md: cannot write the report: "
+        r"No space left on device \(errno 28\)",
+        line,
+    ), line
+    # The CSV rendered before the failure was not moved in; the old report is untouched.
+    assert sorted(p.name for p in out.iterdir()) == ["report.md"]
+    assert (out / "report.md").read_text() == "old report\n"
