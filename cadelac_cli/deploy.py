@@ -11,10 +11,11 @@ import yaml
 from rich.markup import escape
 from rich.table import Table
 
-from cadelac.deploy import DeployConfig, LoopConfig, SafetyConfig, deploy
+from cadelac.config import from_mapping, merge, parse_sets
+from cadelac.deploy import DeployConfig, SafetyConfig, deploy
 from cadelac.deploy.runner import fitting_time_scale
 from cadelac.errors import ConfigError
-from cadelac_cli.common import cli_errors, console, err_console
+from cadelac_cli.common import cli_errors, console, err_console, load_yaml_config
 
 
 def _timing_table(summary: dict) -> Table:
@@ -51,12 +52,15 @@ def _options(items: list[str]) -> dict[str, Any]:
 
 def deploy_command(
     robot: Annotated[
-        str,
-        typer.Option("--robot", help="sim, pylibfranka://HOST, franky://HOST or panda-py://HOST."),
-    ] = "sim",
+        str | None,
+        typer.Option(
+            "--robot", help="sim (default), pylibfranka://HOST, franky://HOST or panda-py://HOST."
+        ),
+    ] = None,
     controller: Annotated[
-        str, typer.Option(help="nominal, ekf, cadelac, oracle, lqr (a registered policy).")
-    ] = "cadelac",
+        str | None,
+        typer.Option(help="cadelac (default), nominal, ekf, oracle, lqr (a registered policy)."),
+    ] = None,
     run: Annotated[
         Path | None, typer.Option("--run", help="Trained run directory (cadelac).")
     ] = None,
@@ -67,10 +71,15 @@ def deploy_command(
         str | None, typer.Option(help="Arm the run was trained for, if its config lacks it.")
     ] = None,
     reference: Annotated[
-        str, typer.Option(help="Scenario (lemniscate, pick-place, chirp) or a .npz/.csv file.")
-    ] = "lemniscate",
-    episode: Annotated[int, typer.Option(help="Episode of the scenario (lemniscate: 0-2).")] = 0,
-    duration: Annotated[float | None, typer.Option(help="Seconds of reference to track.")] = None,
+        str | None,
+        typer.Option(help="Scenario (lemniscate: default, pick-place, chirp) or a .npz/.csv file."),
+    ] = None,
+    episode: Annotated[
+        int | None, typer.Option(help="Episode of the scenario (lemniscate: 0-2; default 0).")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Seconds of reference to track, in (0, 3600].")
+    ] = None,
     time_scale: Annotated[
         float | None,
         typer.Option(
@@ -79,22 +88,48 @@ def deploy_command(
             "reference's peak at 95 % of the guard (said on the console)."
         ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Scenario seed.")] = 1,
+    seed: Annotated[int | None, typer.Option(help="Scenario seed (default 1).")] = None,
     feedforward: Annotated[
         str | None, typer.Option(help="MPC worker: process (default), thread or inline.")
     ] = None,
     torque_rate: Annotated[
-        float, typer.Option(help="Largest command change per 1 ms cycle [N·m].")
-    ] = SafetyConfig.torque_rate,
+        float | None,
+        typer.Option(
+            help=f"Largest command change per 1 ms cycle [N·m], in (0, 1] "
+            f"(default {SafetyConfig.torque_rate:g})."
+        ),
+    ] = None,
     position_margin: Annotated[
-        float, typer.Option(help="Stop this far inside the joint limits [rad].")
-    ] = SafetyConfig.position_margin,
+        float | None,
+        typer.Option(
+            help=f"Stop this far inside the joint limits [rad], in [0, 0.5] "
+            f"(default {SafetyConfig.position_margin:g})."
+        ),
+    ] = None,
     stale_after: Annotated[
-        float, typer.Option(help="Feed-forward age where the watchdog fades it [s].")
-    ] = SafetyConfig.stale_after,
+        float | None,
+        typer.Option(
+            help=f"Feed-forward age where the watchdog fades it [s], in [0, 1] "
+            f"(default {SafetyConfig.stale_after:g})."
+        ),
+    ] = None,
     option: Annotated[
         list[str] | None,
         typer.Option("--option", "-o", help="Policy option KEY=VALUE (YAML value); repeatable."),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="YAML file of DeployConfig keys (loop.kp, loop.safety.position_margin, ...); "
+            "flags override it.",
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="KEY=VALUE over --config (e.g. loop.safety.stop_timeout=2); repeatable."
+        ),
     ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Connect and read the state; command nothing.")
@@ -107,41 +142,56 @@ def deploy_command(
 ) -> None:
     """Run the 1 kHz torque loop with the MPC feed-forward at 50 Hz; log it like an eval.
 
-    Exit codes: 0 the reference was tracked to its end; 1 the deploy ran and stopped early
-    (a guard, the watchdog, Ctrl-C, a fault; logs are written) or its logs could not be
-    written; 2 a mistake in the inputs, refused before anything connects or moves.
+    Settings come from the defaults, then ``--config``, then ``--set``, then the flags; every
+    number is checked finite and in range before anything connects. Exit codes: 0 the
+    reference was tracked to its end; 1 the deploy ran and stopped early (a guard, the
+    watchdog, Ctrl-C, a fault; logs are written) or its logs could not be written; 2 a
+    mistake in the inputs, refused before anything connects or moves.
     """
     say = lambda m: err_console.print(f"[dim]{escape(m)}[/]")  # noqa: E731
     with cli_errors():
-        safety = dataclasses.replace(
-            SafetyConfig(),
-            torque_rate=torque_rate,
-            position_margin=position_margin,
-            stale_after=stale_after,
-        )
-        cfg = DeployConfig(
-            robot=robot,
-            controller=controller,
-            run_dir=str(run) if run else None,
-            arm=arm,
-            trained_on=trained_on,
-            reference=reference,
-            episode=episode,
-            duration=duration,
-            time_scale=1.0 if time_scale is None else time_scale,
-            seed=seed,
-            feedforward=feedforward,
-            dry_run=dry_run,
-            loop=LoopConfig(safety=safety),
-            options=_options(option or []),
-        )
-        if time_scale is None and not dry_run:
+        data = merge(load_yaml_config(config), parse_sets(set_ or []))
+        flags: dict[str, Any] = {
+            "robot": robot,
+            "controller": controller,
+            "run_dir": str(run) if run else None,
+            "arm": arm,
+            "trained_on": trained_on,
+            "reference": reference,
+            "episode": episode,
+            "duration": duration,
+            "time_scale": time_scale,
+            "seed": seed,
+            "feedforward": feedforward,
+        }
+        over: dict[str, Any] = {k: v for k, v in flags.items() if v is not None}
+        if dry_run:
+            over["dry_run"] = True
+        safety = {
+            k: v
+            for k, v in (
+                ("torque_rate", torque_rate),
+                ("position_margin", position_margin),
+                ("stale_after", stale_after),
+            )
+            if v is not None
+        }
+        if safety:
+            over["loop"] = {"safety": safety}
+        if option:
+            over["options"] = _options(option)
+        data = merge(data, over)
+        cfg = from_mapping(DeployConfig, data)
+        auto_scale = "time_scale" not in data
+        dry_run = cfg.dry_run
+        if auto_scale and not dry_run:
             scale, why = fitting_time_scale(cfg)
             if why is not None:
                 err_console.print(f"[yellow]{escape(why)}[/]")
                 cfg = dataclasses.replace(cfg, time_scale=scale)
-        backend = robot.partition("://")[0]
-        out_dir = out or Path("runs") / "deploy" / f"{controller}_{Path(reference).stem}_{backend}"
+        backend = cfg.robot.partition("://")[0]
+        name = f"{cfg.controller}_{Path(cfg.reference).stem}_{backend}"
+        out_dir = out or Path("runs") / "deploy" / name
 
         def confirm(question: str) -> bool:
             if yes:

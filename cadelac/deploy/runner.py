@@ -539,6 +539,9 @@ def deploy(
         if confirm is None or not confirm(question):
             raise DeployAborted("not confirmed; nothing was commanded")
 
+    if not config.dry_run:
+        # Every backend runs Robot.period (1 ms); checked again against the built one below.
+        config.loop.check_for(spec.nq, robot.period if robot is not None else Robot.period)
     if robot is None:
         opts: dict[str, Any] = {}
         if url.backend == "sim":

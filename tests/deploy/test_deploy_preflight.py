@@ -360,3 +360,73 @@ def test_a_log_that_cannot_be_written_keeps_the_others(
     assert json.loads((out / "eval_results.json").read_text())["deploy"]["completed"]
     with pytest.raises(RunDirError, match="logs were not all written"):
         deploy(_cfg(), tmp_path / "p", robot=_mock())
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["--set", "loop.safety.position_margin=nan"], "loop.safety.position_margin"),
+        (["--set", "loop.safety.torque_rate=.inf"], "loop.safety.torque_rate"),
+        (["--set", "loop.safety.stale_after=-.inf"], "loop.safety.stale_after"),
+        (["--set", "loop.kp=[1, 2, 3, 4, 5, 6, .nan]"], "loop.kp[6]"),
+        (["--set", "loop.kd=[1, 2]"], "one value per joint"),
+        (["--set", "loop.mpc_dt=0.0015"], "not a multiple"),
+        (["--set", "loop.bogus=1"], "unknown key 'bogus' in loop; valid: kp, kd"),
+        (["--set", "payload=[.nan, [0, 0, 0]]"], "payload[0]"),
+        (["--set", "realtime='no'"], "realtime must be true or false"),
+        (["--set", "time_scale=abc"], "time_scale must be a finite number, got the text"),
+    ],
+)
+def test_cli_set_and_config_are_checked_like_flags(
+    args: list[str], expect: str, nothing_starts: None, tmp_path: Path
+) -> None:
+    # (--time-scale skips fitting the scale, which would print a line; the flag would
+    # override a --set time_scale.)
+    scale = [] if "time_scale" in args[-1] else ["--time-scale", "1.5"]
+    line = _one_line_refusal(
+        ["--controller", "nominal", *scale, *args, "--out", str(tmp_path / "o")]
+    )
+    assert expect in line, line
+    if "nan" in args[-1]:
+        assert "NaN" in line
+    cfg = tmp_path / "c.yaml"
+    key, _, value = args[-1].partition("=")
+    parts = key.split(".")
+    text = "".join(f"{'  ' * i}{p}:\n" for i, p in enumerate(parts[:-1]))
+    cfg.write_text(text + f"{'  ' * (len(parts) - 1)}{parts[-1]}: {value}\n")
+    line = _one_line_refusal(
+        [
+            "--controller",
+            "nominal",
+            *scale,
+            "--config",
+            str(cfg),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    assert expect in line, line
+
+
+def test_flags_override_set_and_config(tmp_path: Path, nothing_starts: None) -> None:
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("loop:\n  safety:\n    position_margin: .nan\n")
+    # The flag's valid value replaces the file's NaN; the run then gets as far as the
+    # (patched) robot, past every check.
+    r = CliRunner().invoke(
+        app,
+        [
+            "deploy",
+            "--controller",
+            "nominal",
+            "--time-scale",
+            "1.5",
+            "--config",
+            str(cfg),
+            "--position-margin",
+            "0.1",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+    )
+    assert isinstance(r.exception, _Started), r.output
