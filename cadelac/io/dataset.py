@@ -1184,7 +1184,9 @@ class Dataset:
         blocks of rows (bounded memory), and must be finite; ``t`` must also satisfy
         ``t[k+1] > t[k]`` for consecutive samples ``k, k+1`` of the same episode (the first
         sample of an episode is not compared with the last of the previous one). Only a
-        failing block is searched for the first offending element.
+        failing block is searched for the first offending element. With ``fields=None`` the
+        float columns of the episode table (payload mass and centre of mass, ``q0``, the
+        Fourier coefficients; already in memory) must be finite too.
 
         Raises:
             DatasetError: naming the file, the array, the episode (name, env, traj), the
@@ -1194,6 +1196,8 @@ class Dataset:
         unknown = [k for k in keys if k not in self._index.arrays]
         if unknown:
             raise DatasetError(f"{self.path}: no array(s) {', '.join(unknown)}")
+        if fields is None:
+            self._check_table()
         n = self.num_samples
         starts = self._index.offsets[:-1]
         with _h5_errors(self.path):
@@ -1213,6 +1217,21 @@ class Dataset:
                     if key == "t":
                         self._check_increasing(block, a, previous, starts)
                         previous = float(block[-1])
+
+    def _check_table(self) -> None:
+        cols = self._index.columns
+        for key in ("payload_mass", "payload_com", "q0", *COEFF_ATTRS):
+            if key not in cols:
+                continue  # coefficients are optional in logs
+            col = np.asarray(cols[key], dtype=np.float64)
+            bad = ~np.isfinite(col.reshape(col.shape[0], -1)).all(axis=1)
+            if bad.any():
+                e = int(np.flatnonzero(bad)[0])
+                raise DatasetError(
+                    f"{self.path}: episode column '{key}' is not finite for episode "
+                    f"{self._index.names[e]} (env {int(cols['env_id'][e])}, traj "
+                    f"{int(cols['traj_id'][e])}); re-collect the data or drop that episode"
+                )
 
     def _raise_non_finite(self, key: str, block: np.ndarray, a: int) -> NoReturn:
         bad = ~np.isfinite(block.reshape(block.shape[0], -1))

@@ -152,6 +152,28 @@ def test_bad_values_are_refused_by_array_and_episode(
     assert str(exc.value) == expected
 
 
+@pytest.mark.parametrize(
+    ("column", "index"), [("payload_mass", (2,)), ("q0", (1, 2)), ("coeff_b", (4, 0, 1))]
+)
+def test_non_finite_episode_columns_are_refused(
+    tmp_path: Path, column: str, index: tuple[int, ...]
+) -> None:
+    path = build(tmp_path / "d.h5")
+    with h5py.File(path, "r+") as f:
+        values = f["episodes"][column][()]
+        values[index] = np.inf
+        f["episodes"][column][...] = values
+    names = [
+        f"e{e:03d}_t{k:03d} (env {e}, traj {k})" for e, n in ENVS.items() for k in range(len(n))
+    ]
+    with pytest.raises(DatasetError) as exc:
+        validate_dataset(path, values=True)
+    assert str(exc.value) == (
+        f"{path}: episode column '{column}' is not finite for episode {names[index[0]]}; "
+        "re-collect the data or drop that episode"
+    )
+
+
 def test_only_the_first_bad_sample_is_named_and_extras_are_checked(tmp_path: Path) -> None:
     path = tmp_path / "log.h5"
     eps = [
