@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import re
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -293,10 +294,38 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+class StrictYAMLLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` with YAML 1.2's plain scalars: only ``true``/``false`` are booleans
+    (YAML 1.1 also reads ``yes``, ``no``, ``on``, ``off`` as booleans, so ``--set x=no`` or
+    ``country: NO`` would silently turn into ``False``), and ``1e-3`` is a number (YAML 1.1
+    wants ``1.0e-3``)."""
+
+
+StrictYAMLLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+StrictYAMLLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool",
+    re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"),
+    list("tTfF"),
+)
+StrictYAMLLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text safely (no tags that build objects) with :class:`StrictYAMLLoader`."""
+    return yaml.load(text, Loader=StrictYAMLLoader)
+
+
 def parse_value(raw: str, name: str) -> Any:
     """A ``--set``/``--mpc`` value as a YAML scalar or list (``2``, ``0.5``, ``[1, 2]``)."""
     try:
-        return yaml.safe_load(raw)
+        return load_yaml(raw)
     except yaml.YAMLError as exc:
         problem = getattr(exc, "problem", None) or "malformed"
         raise ConfigError(f"{name}: cannot read the value {raw!r} ({problem})") from None

@@ -16,6 +16,7 @@ import typer
 import yaml
 from rich.console import Console
 
+from cadelac.config import load_yaml
 from cadelac.errors import CadelacError, ConfigError
 
 console = Console()
@@ -63,7 +64,7 @@ def load_yaml_config(path: Path | None) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
         # The first line of PyYAML's message (the problem and its position) is the useful one.
         where = getattr(exc, "problem_mark", None)

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from cadelac.collect.config import CollectConfig
-from cadelac.config import bounded, check_fields, from_mapping, parse_sets, to_plain
+from cadelac.config import bounded, check_fields, from_mapping, load_yaml, parse_sets, to_plain
 from cadelac.control.settings import EKFSettings, MPCSettings
 from cadelac.errors import ConfigError
 from cadelac.evaluate.scenarios import ScenarioConfig
@@ -219,3 +220,13 @@ def test_malformed_yaml_config_is_one_line(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert "is not valid YAML" in result.output and "line 2" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_yaml_reads_plain_scalars_as_yaml_1_2() -> None:
+    got = load_yaml("a: no\nb: yes\nc: true\nd: 1e-3\ne: off\nf: False\n")
+    assert got == {"a": "no", "b": "yes", "c": True, "d": 1e-3, "e": "off", "f": False}
+    with pytest.raises(ConfigError, match="include_unloaded must be true or false, got 'no'"):
+        CollectConfig.from_dict(load_yaml("include_unloaded: no\n"))
+    # Still a safe loader: tags that build Python objects are refused.
+    with pytest.raises(yaml.YAMLError):
+        load_yaml("x: !!python/object/apply:os.system ['true']\n")
