@@ -1439,6 +1439,8 @@ class DatasetBuilder:
             raise DatasetError(f"DatasetBuilder writes kind 'dataset', got '{file_attrs.kind}'")
         if self.final_path.exists() and not force:
             raise DatasetError(f"{self.final_path} already exists; pass --force to overwrite it")
+        # A merge killed mid-way (SIGKILL, power cut) leaves its temporary file behind.
+        _remove_stale_tmp(self.final_path.parent, self.final_path.name)
         meta = self.partial_dir / "meta.json"
         if self.partial_dir.exists():
             if resume and not force:
@@ -1492,9 +1494,8 @@ class DatasetBuilder:
             )
         # The final file keeps the time at which the collection began.
         self.attrs = replace(self.attrs, created=str(stored.get("created", self.attrs.created)))
-        # Shards (and a merge) of a writer that was killed cannot be finished; drop them.
+        # Shards of a writer that was killed cannot be finished; drop them.
         _remove_stale_tmp(self.partial_dir)
-        _remove_stale_tmp(self.final_path.parent, self.final_path.name)
 
     def _shard_path(self, env_id: int) -> Path:
         return self.partial_dir / f"env_{env_id:04d}.h5"
