@@ -85,7 +85,7 @@ def collect_command(
             "robot": robot,
             "include_unloaded": False if no_unloaded else None,
         }
-        cfg = build_config(config_layers(config, set_), flags)
+        cfg = build_config(config_layers(config, set_, "collect"), flags)
         check_output_file(out)
         check_workers(workers)
         progress = Progress(

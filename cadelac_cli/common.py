@@ -50,19 +50,43 @@ def check_workers(workers: int | None) -> int | None:
     return workers
 
 
-def config_layers(path: Path | None, sets: list[str] | None) -> dict[str, Any]:
-    """``--config FILE`` with ``--set KEY=VALUE`` items merged on top (nested mappings)."""
+COMMAND_SECTIONS = ("collect", "train", "eval", "deploy")
+"""Top-level keys of a config file shared by several commands (each reads its own)."""
+
+
+def shipped_configs() -> dict[str, Path]:
+    """Configs that ship with the package (``cadelac/configs/NAME.yaml``), by name."""
+    import cadelac
+
+    folder = Path(cadelac.__file__).parent / "configs"
+    return {p.stem: p for p in sorted(folder.glob("*.yaml"))}
+
+
+def config_layers(
+    path: Path | None, sets: list[str] | None, section: str | None = None
+) -> dict[str, Any]:
+    """``--config FILE`` (its ``section`` where it has command sections) with
+    ``--set KEY=VALUE`` items merged on top (nested mappings)."""
     from cadelac.config import merge, parse_sets
 
-    return merge(load_yaml_config(path), parse_sets(sets or []))
+    return merge(load_yaml_config(path, section), parse_sets(sets or []))
 
 
-def load_yaml_config(path: Path | None) -> dict[str, Any]:
-    """Read a YAML config file (``safe_load``); ``None`` gives an empty dict."""
+def load_yaml_config(path: Path | None, section: str | None = None) -> dict[str, Any]:
+    """Read a YAML config file (safe loader); ``None`` gives an empty dict.
+
+    ``path`` may also be the name of a shipped config (``paper-literal``). A file whose
+    top-level keys are all command names (``collect:``, ``train:``, ``eval:``, ``deploy:``)
+    serves several commands: ``section`` picks this command's part (empty when absent).
+    """
     if path is None:
         return {}
+    shipped = shipped_configs()
+    if not path.is_file() and str(path) in shipped:
+        path = shipped[str(path)]
     if not path.is_file():
-        raise ConfigError(f"config file {path} does not exist")
+        names = ", ".join(shipped) or "none"
+        raise ConfigError(f"config file {path} does not exist (shipped configs: {names})")
     try:
         data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
@@ -79,4 +103,9 @@ def load_yaml_config(path: Path | None) -> dict[str, Any]:
         raise ConfigError(
             f"config file {path} must hold a mapping of keys, got {type(data).__name__}"
         )
+    if section is not None and data and set(data) <= set(COMMAND_SECTIONS):
+        part = data.get(section) or {}
+        if not isinstance(part, dict):
+            raise ConfigError(f"config file {path}: section '{section}' must be a mapping")
+        return part
     return data

@@ -150,7 +150,7 @@ def deploy_command(
     """
     say = lambda m: err_console.print(f"[dim]{escape(m)}[/]")  # noqa: E731
     with cli_errors():
-        data = merge(load_yaml_config(config), parse_sets(set_ or []))
+        data = merge(load_yaml_config(config, "deploy"), parse_sets(set_ or []))
         flags: dict[str, Any] = {
             "robot": robot,
             "controller": controller,

@@ -16,7 +16,7 @@ from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
-from cadelac_cli.common import check_workers, cli_errors, console
+from cadelac_cli.common import SET_HELP, check_workers, cli_errors, config_layers, console
 
 
 def results_table(results: dict) -> Table:
@@ -54,7 +54,7 @@ def timing_table(results: dict) -> Table:
     return table
 
 
-def parse_mpc_options(items: list[str]) -> dict[str, Any]:
+def parse_mpc_options(items: list[str], base: dict[str, Any] | None = None) -> dict[str, Any]:
     """``KEY=VALUE`` strings to MPC settings (values parsed as YAML scalars or lists), checked
     by building :class:`~cadelac.control.settings.MPCSettings` from them.
 
@@ -64,7 +64,13 @@ def parse_mpc_options(items: list[str]) -> dict[str, Any]:
     from cadelac.control.settings import MPCSettings
 
     known = {f.name for f in dataclasses.fields(MPCSettings)} - {"build", "horizon", "dt"}
+    if not isinstance(base, dict | None):
+        raise ConfigError(f"the config's 'mpc' must be a mapping, got {type(base).__name__}")
     out: dict[str, Any] = {}
+    for key in base or {}:
+        if key not in known:
+            raise ConfigError(f"unknown MPC setting {key!r}; known: {', '.join(sorted(known))}")
+    out.update(base or {})
     for item in items:
         key, sep, raw = item.partition("=")
         key = key.strip().replace("-", "_")
@@ -102,10 +108,20 @@ def eval_command(
             help="MPC setting KEY=VALUE (repeatable), e.g. residual_projection=flange.",
         ),
     ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(help="YAML file (or shipped config name) with an 'mpc:' mapping."),
+    ] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
-        options = {"mpc": parse_mpc_options(mpc or [])} if mpc else {}
+        layers = config_layers(config, set_, "eval")
+        unknown = sorted(set(layers) - {"mpc"})
+        if unknown:
+            raise ConfigError(f"unknown eval config key(s) {', '.join(unknown)}; valid: mpc")
+        settings = parse_mpc_options(mpc or [], layers.get("mpc"))
+        options = {"mpc": settings} if settings else {}
         cfg = EvalConfig(
             controller=controller,
             scenario=scenario,

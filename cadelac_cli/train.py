@@ -97,7 +97,7 @@ def train_command(
 ) -> None:
     """Train the context-aware residual DeLaN (encoder + DeLaN jointly, Algorithm 1)."""
     with cli_errors():
-        overrides = config_layers(config, set_)
+        overrides = config_layers(config, set_, "train")
         if not resume:
             check_output_dir(run, "--run")
         bar = RichTrainProgress() if progress else None

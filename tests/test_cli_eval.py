@@ -140,3 +140,23 @@ def test_cadelac_with_a_missing_run_is_a_clear_error(tmp_path: Path) -> None:
     assert f"no run directory or checkpoint at {tmp_path / 'nope'}" in r.output
     assert "Traceback" not in r.output
     assert not out.exists()
+
+
+def test_shipped_paper_literal_config_sets_the_mpc(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    r = invoke("--controller", "nominal", *TINY, "--config", "paper-literal", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    res = json.loads((out / "eval_results.json").read_text())
+    assert res["config"]["options"] == {
+        "mpc": {"residual_projection": "none", "torque_cost": "absolute"}
+    }
+
+
+def test_eval_config_file_keys_are_checked(tmp_path: Path) -> None:
+    cfg = tmp_path / "e.yaml"
+    cfg.write_text("mpc: {horizon_len: 3}\n")
+    r = invoke("--controller", "nominal", *TINY, "--config", str(cfg), "--out", str(tmp_path / "o"))
+    assert r.exit_code == 2 and "unknown MPC setting 'horizon_len'" in r.output
+    cfg.write_text("scenario: chirp\n")
+    r = invoke("--controller", "nominal", *TINY, "--config", str(cfg), "--out", str(tmp_path / "o"))
+    assert r.exit_code == 2 and "unknown eval config key(s) scenario; valid: mpc" in r.output

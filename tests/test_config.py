@@ -230,3 +230,20 @@ def test_yaml_reads_plain_scalars_as_yaml_1_2() -> None:
     # Still a safe loader: tags that build Python objects are refused.
     with pytest.raises(yaml.YAMLError):
         load_yaml("x: !!python/object/apply:os.system ['true']\n")
+
+
+def test_paper_literal_config_is_the_papers_formulation() -> None:
+    from cadelac_cli.collect import build_config
+    from cadelac_cli.common import load_yaml_config
+
+    collect = build_config(load_yaml_config(Path("paper-literal"), "collect"), {})
+    assert (collect.lqr.velocity_weight, collect.lqr.position_weight) == (100.0, 100.0)
+    assert collect.lqr.r_weight == 0.05
+    train = resolve_config("paper", load_yaml_config(Path("paper-literal"), "train"))
+    assert train.model.eps == 0.1
+    assert train.inertia_penalty == 0.0 and train.self_motion_penalty == 0.0
+    assert train.epochs == 3000
+    mpc = from_mapping(MPCSettings, load_yaml_config(Path("paper-literal"), "eval")["mpc"])
+    assert mpc.residual_projection == "none" and mpc.torque_cost == "absolute"
+    # The project's defaults differ on each of these (the deviations the config undoes).
+    assert TrainConfig().model.eps != 0.1 and MPCSettings().residual_projection != "none"

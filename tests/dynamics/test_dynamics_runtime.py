@@ -35,7 +35,7 @@ def test_load_model_refuses_foreign_files(tmp_path) -> None:
     torch.save({"weights": torch.zeros(3)}, path)
     with pytest.raises(ConfigError, match="not a CaDeLaN"):
         load_model(path)
-    with pytest.raises(ConfigError, match="unknown key .layers. in model"):
+    with pytest.raises(ConfigError, match="unknown key 'layers' in model"):
         ContextualDeLaN.from_payload(_model().to_payload() | {"config": {"nq": 7, "layers": 3}})
 
 

@@ -1,0 +1,26 @@
+# The paper's formulation taken literally (Schulze, Peters, Arenz: "Context-Aware Deep
+# Lagrangian Networks for Model Predictive Control", Tables I-III), with none of the
+# project's deviations:
+#   collect: the LQR's Q = diag(100 * 1_14) (the project weights positions by 1e4);
+#   train:   Cholesky offset eps = 0.1 (project: 0.01), no inertia prior, no self-motion prior;
+#   eval:    the residual without the flange projection, the torque cost on u itself
+#            (Eq. 8; the project penalises u - u_ref).
+# Use it for all three commands:
+#   cadelac collect --config paper-literal ...
+#   cadelac train   --config paper-literal ...
+#   cadelac eval    --config paper-literal ...
+# Each command reads its own section; flags and --set still win over it.
+collect:
+  lqr:
+    velocity_weight: 100.0
+    position_weight: 100.0
+    r_weight: 0.05
+train:
+  model:
+    eps: 0.1
+  inertia_penalty: 0.0
+  self_motion_penalty: 0.0
+eval:
+  mpc:
+    residual_projection: none
+    torque_cost: absolute
