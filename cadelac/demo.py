@@ -13,6 +13,7 @@ from pathlib import Path
 from cadelac.collect import CollectConfig, collect
 from cadelac.compare import compare
 from cadelac.evaluate import EvalConfig, ScenarioConfig, available_policies, evaluate
+from cadelac.evaluate.scenarios import default_mode
 
 DEMO_CONTROLLERS = ("nominal", "ekf", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
@@ -77,6 +78,7 @@ def run_demo(
             cfg = EvalConfig(
                 controller=c,
                 scenario=scn,
+                mode=default_mode(scn),
                 run_dir=str(rep.run_dir) if rep.run_dir else None,
                 scenario_config=ScenarioConfig(envs=eval_envs, trajs=eval_trajs, seed=1),
             )

@@ -14,6 +14,7 @@ from rich.table import Table
 from cadelac.config import from_mapping, parse_value, to_plain
 from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
+from cadelac.evaluate.scenarios import default_mode
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
 from cadelac_cli.common import SET_HELP, check_workers, cli_errors, config_layers, console
@@ -96,8 +97,12 @@ def eval_command(
     seed: Annotated[int, typer.Option(help="Evaluation seed (must differ from the data's).")] = 1,
     duration: Annotated[float | None, typer.Option(help="Seconds per episode.")] = None,
     mode: Annotated[
-        str, typer.Option(help="direct (torque at 50 Hz) or robot (1 kHz PD).")
-    ] = "direct",
+        str | None,
+        typer.Option(
+            help="direct (MPC torque at 50 Hz) or robot (the 1 kHz PD + feed-forward law) "
+            "[default: robot for lemniscate, pick-place, swing; direct for chirp]."
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="Parallel processes.")] = 1,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
@@ -122,6 +127,7 @@ def eval_command(
             raise ConfigError(f"unknown eval config key(s) {', '.join(unknown)}; valid: mpc")
         settings = parse_mpc_options(mpc or [], layers.get("mpc"))
         options = {"mpc": settings} if settings else {}
+        mode = mode or default_mode(scenario)
         cfg = EvalConfig(
             controller=controller,
             scenario=scenario,

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 import cadelac.demo as demo
 from cadelac.demo import DemoReport, run_demo
 from cadelac.evaluate import ScenarioConfig
+from cadelac.evaluate.scenarios import default_mode
 from cadelac.io.dataset import open_dataset
 from cadelac_cli.main import app
 
@@ -42,7 +43,7 @@ def test_run_demo_produces_a_report(tmp_path: Path) -> None:
         assert (d / "eval_results.json").is_file()
     text = rep.report.read_text()
     for scn in demo.DEMO_SCENARIOS:
-        assert f"## {scn} (direct)" in text
+        assert f"## {scn} ({default_mode(scn)})" in text  # the paper's mode per scenario
     for c in controllers:
         assert f"| {c} |" in text
     assert lines[0].startswith("[1/4] collect") and lines[-1] == "[4/4] compare"

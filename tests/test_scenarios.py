@@ -145,7 +145,7 @@ def test_lemniscate_follows_paper_eq9(
     lemniscate_eps: list[scn.EpisodeSpec], panda_nominal: NominalModel
 ) -> None:
     ref = lemniscate_eps[0].reference
-    home = panda_nominal.spec.q_home
+    home = np.array(scn.LEMNISCATE_Q0)
     pose0 = panda_nominal.ee_pose(home)
     # Off the 10 ms IK knots too: the spline between them must stay on the curve.
     t = np.arange(scn.LEMNISCATE_RAMP, 3.0, 0.0037)
@@ -158,13 +158,33 @@ def test_lemniscate_follows_paper_eq9(
     assert err.max() < 1e-4
     # Position-only IK: joint 7 does not move the flange origin, so it stays where it was.
     assert np.abs(q[:, 6] - home[6]).max() < 1e-6
-    # It starts at the home pose, at rest, and stays inside the joint limits.
+    # It starts at its start pose, at rest, and stays inside the joint limits.
     q0, qd0, _ = ref.evaluate(np.array([0.0]))
     np.testing.assert_allclose(q0[0], home, atol=1e-6)
     assert np.abs(qd0).max() < 1e-3
     qa, _, _ = ref.evaluate(np.arange(0.0, 3.0, 0.01))
     spec = panda_nominal.spec
     assert np.all(qa >= spec.q_lower) and np.all(qa <= spec.q_upper)
+
+
+def test_lemniscate_stays_within_the_training_speed_bound(
+    lemniscate_eps: list[scn.EpisodeSpec], panda_spec: RobotSpec
+) -> None:
+    # After the ramp-in the joint references stay within the 2 rad/s the data covers
+    # (panda_spec.qd_max, the paper's data-collection bound), with joint 7 at rest.
+    t = np.arange(scn.LEMNISCATE_RAMP, 3.0, 0.001)  # the fixture's 3 s: ~3 figure-eight halves
+    _, qd, _ = lemniscate_eps[0].reference.evaluate(t)
+    peaks = np.abs(qd).max(axis=0)
+    assert np.all(peaks <= panda_spec.qd_limit), peaks
+    assert peaks[6] < 1e-6
+    # Still a fast figure eight: the shoulder and elbow joints all move at well over 1 rad/s.
+    assert np.all(peaks[:4] > 1.4) and peaks.max() > 1.7, peaks
+
+
+def test_scenarios_run_in_the_papers_mode_by_default() -> None:
+    assert scn.default_mode("chirp") == "direct"
+    assert scn.default_mode("lemniscate") == "robot"
+    assert scn.default_mode("pick-place") == "robot"
 
 
 def test_lemniscate_derivatives_match_finite_differences(

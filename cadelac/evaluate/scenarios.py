@@ -82,11 +82,19 @@ class ScenarioConfig:
 
 ScenarioFactory = Callable[[RobotSpec, ScenarioConfig], list[EpisodeSpec]]
 _SCENARIOS: dict[str, ScenarioFactory] = {}
+_DEFAULT_MODES: dict[str, str] = {}
 
 
-def register_scenario(name: str) -> Callable[[ScenarioFactory], ScenarioFactory]:
+def register_scenario(
+    name: str, mode: str = "direct"
+) -> Callable[[ScenarioFactory], ScenarioFactory]:
+    """Register a scenario factory; ``mode`` is how it runs when the user does not say:
+    ``"robot"`` (the 1 kHz PD + feed-forward law) for the paper's robot experiments,
+    ``"direct"`` (MPC torques at 50 Hz) for its simulation study."""
+
     def deco(fn: ScenarioFactory) -> ScenarioFactory:
         _SCENARIOS[name] = fn
+        _DEFAULT_MODES[name] = mode
         return fn
 
     return deco
@@ -94,6 +102,11 @@ def register_scenario(name: str) -> Callable[[ScenarioFactory], ScenarioFactory]
 
 def available_scenarios() -> list[str]:
     return sorted(_SCENARIOS)
+
+
+def default_mode(name: str) -> str:
+    """The evaluation mode a scenario runs in by default (``direct`` for unknown names)."""
+    return _DEFAULT_MODES.get(name, "direct")
 
 
 def make_episodes(name: str, spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
@@ -142,17 +155,27 @@ LEMNISCATE_A1 = 0.40  # [m]
 LEMNISCATE_A2 = 0.15  # [m]
 LEMNISCATE_RAMP = 1.0  # amplitude ramp-in from rest [s]
 LEMNISCATE_COM = (0.0, 0.0, 0.05)  # weight in its holder, below the flange [m, EE frame]
+# Start pose [rad]: the home posture moved forward, the flange still facing down, with the EE
+# at (0.50, 0, 0.55) m (home: (0.31, 0, 0.59) m). At the home pose the figure eight needs up
+# to [2.52, 1.88, 2.84, 2.01, 0.94, 1.24, 0] rad/s, beyond the 2 rad/s the training data
+# covers and the hardware's limits; from here the longer lever arm brings the peaks to
+# [1.73, 1.49, 1.74, 1.67, 0.29, 0.95, 0] rad/s (Panda), the shape of the paper's
+# [2.0, 2.22, 1.99, 1.3, 0.37, 0.95, 0]. Chosen from a grid of tool-down start positions
+# (x 0.40-0.60 m, z 0.35-0.65 m) as the one with the most room below 2 rad/s that keeps
+# 0.15 rad from every joint limit.
+LEMNISCATE_Q0 = (0.0, -0.196, 0.0, -1.984, 0.0, 1.788, 0.785398)
 
 
-@register_scenario("lemniscate")
+@register_scenario("lemniscate", mode="robot")
 def lemniscate(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
     """High-speed figure eight of the end-effector (paper eq. 9) in the robot's y-z plane.
 
     ``p(t) = p_0 + r(t) [0, a_1 sin(ωt) cos(ωt), a_2 sin(ωt)]``, ``ω = 2π f_I``, with the
     amplitude ``r`` ramped from 0 to 1 over the first second so the arm starts at rest;
-    joint references by damped-least-squares IK of the position at 100 Hz (the null space
-    keeps the home posture, so joint 7 stays still, as in the paper's experiment), and
-    velocities/accelerations from a clamped cubic spline through them.
+    joint references by damped-least-squares IK of the position at 100 Hz from
+    :data:`LEMNISCATE_Q0` (the null space keeps that posture, so joint 7 stays still, as in
+    the paper's experiment), and velocities/accelerations from a clamped cubic spline
+    through them.
     """
     from cadelac.robot.nominal import NominalModel
     from cadelac.trajectories.ik import solve_ik_path
@@ -160,7 +183,7 @@ def lemniscate(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
 
     duration = config.duration or 3.0 / LEMNISCATE_FREQ + LEMNISCATE_RAMP
     nominal = NominalModel(spec)
-    q0 = spec.q_home.copy()
+    q0 = np.array(LEMNISCATE_Q0)
     pose0 = nominal.ee_pose(q0)
     t = np.arange(0.0, duration + 0.5 + 1e-9, 0.01)
     w = 2.0 * np.pi * LEMNISCATE_FREQ
@@ -189,7 +212,7 @@ _PICK_PLACE_POINTS = {
 }
 
 
-@register_scenario("pick-place")
+@register_scenario("pick-place", mode="robot")
 def pick_place(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
     """Two pick-and-place phases in 26 s; the payload changes four times.
 
@@ -229,7 +252,7 @@ def pick_place(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
 SWING_MASS = 2.0  # [kg]
 
 
-@register_scenario("swing")
+@register_scenario("swing", mode="robot")
 def swing(spec: RobotSpec, config: ScenarioConfig) -> list[EpisodeSpec]:
     """The lemniscate (paper eq. 9) with a 2 kg weight swinging below the EE (beyond the paper).
 
