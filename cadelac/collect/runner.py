@@ -8,11 +8,10 @@ interrupted run resumed with ``--resume`` produces the same file as an uninterru
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -24,10 +23,19 @@ from cadelac.collect.episode import run_episode
 from cadelac.collect.lqr import ComputedTorqueLQR
 from cadelac.errors import ConfigError, DatasetError
 from cadelac.io.dataset import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
+from cadelac.procs import (
+    WorkerDiedError,
+    deferred_interrupts,
+    terminate_as_interrupt,
+    worker_pool,
+)
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.robot.payload import NO_PAYLOAD
 from cadelac.sim.world import ArmSim
 from cadelac.trajectories.excitation import sample_excitation
+
+POLL_S = 0.1
+"""How often the parent looks at Ctrl-C/SIGTERM while it waits for workers."""
 
 
 class EnvResult(NamedTuple):
@@ -79,7 +87,7 @@ def collect_env(config: CollectConfig, env_id: int) -> EnvResult:
     """Run every trajectory of one environment (the unit of parallel work)."""
     start = time.perf_counter()
     spec = get_robot(config.robot)
-    nominal = NominalModel(spec)
+    nominal = NominalModel.for_world(spec, config.sim.world)
     controller = ComputedTorqueLQR(nominal, config.sim.control_dt, config.lqr)
     payload = env_payload(config, env_id)
     episodes: list[EpisodeRecord] = []
@@ -132,6 +140,20 @@ def default_workers() -> int:
     )
 
 
+def _run_pool(
+    config: CollectConfig, todo: list[int], workers: int, finish: Callable[[EnvResult], None]
+) -> None:
+    """Collect the environments ``todo`` in worker processes, ``finish`` each in this one."""
+    # Signals are acted on between waits only (see deferred_interrupts).
+    with worker_pool(min(workers, len(todo))) as pool, deferred_interrupts() as signals:
+        pending: set[Future[EnvResult]] = {pool.submit(collect_env, config, e) for e in todo}
+        while pending:
+            finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                finish(fut.result())
+            signals.check()
+
+
 def collect(
     config: CollectConfig,
     out: Path,
@@ -150,6 +172,13 @@ def collect(
         resume: keep the environments finished by an interrupted collection of the same config.
         on_start: called with (environments to run, samples to collect) before work starts.
         on_env_done: called in this process after each environment is safely on disk.
+
+    An interrupted collection (Ctrl-C, SIGTERM, or the parent killed) keeps every environment
+    already written; its worker processes end with it (:mod:`cadelac.procs`).
+
+    Raises:
+        KeyboardInterrupt: on Ctrl-C or SIGTERM, after the workers were stopped.
+        WorkerDiedError: a worker process died (killed from outside, out of memory).
     """
     workers = default_workers() if workers is None else workers
     if workers < 1:
@@ -175,35 +204,33 @@ def collect(
         nonlocal sat_sum
         # An environment whose every episode diverged has nothing to store; it is counted
         # (diverged, empty_envs) and left out of the file and its split.
-        if result.episodes:
-            builder.write_env(result.env_id, result.episodes)
-        else:
-            summary.empty_envs += 1
-        summary.envs += 1
-        summary.episodes += len(result.episodes)
-        summary.samples += sum(ep.num_samples for ep in result.episodes)
-        summary.diverged += result.diverged
-        sat_sum += result.saturated_fraction
-        if on_env_done is not None:
-            on_env_done(result)
+        # A Ctrl-C now is acted on once this shard is whole and reported.
+        with deferred_interrupts():
+            if result.episodes:
+                builder.write_env(result.env_id, result.episodes)
+            else:
+                summary.empty_envs += 1
+            summary.envs += 1
+            summary.episodes += len(result.episodes)
+            summary.samples += sum(ep.num_samples for ep in result.episodes)
+            summary.diverged += result.diverged
+            sat_sum += result.saturated_fraction
+            if on_env_done is not None:
+                on_env_done(result)
 
-    if workers == 1 or len(todo) <= 1:
-        for env_id in todo:
-            finish(collect_env(config, env_id))
-    else:
-        # spawn: the parent may hold threads (progress display); fork would copy their locks.
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            pending: set[Future[EnvResult]] = {pool.submit(collect_env, config, e) for e in todo}
+    # SIGTERM stops like Ctrl-C: finished environments are on disk, the workers are killed.
+    with terminate_as_interrupt():
+        if workers == 1 or len(todo) <= 1:
+            for env_id in todo:
+                finish(collect_env(config, env_id))
+        else:
             try:
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        finish(fut.result())
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
+                _run_pool(config, todo, workers, finish)
+            except WorkerDiedError as e:
+                raise WorkerDiedError(
+                    f"{e}; the finished environments are kept in {builder.partial_dir}: "
+                    "rerun with --resume to continue"
+                ) from None
     summary.seconds = time.perf_counter() - start
     summary.saturated_fraction = sat_sum / max(summary.envs, 1)
 

@@ -6,18 +6,24 @@ Writes into the output directory:
   ``docs/eval_results.md``);
 * ``metrics.csv`` — one row per episode and joint;
 * ``episodes.h5`` — every episode log in the project's dataset format (``kind = eval-log``).
+
+While it runs, finished episodes are kept in ``episodes.partial/`` so that an interrupted
+evaluation resumes where it stopped (:class:`EpisodeStore`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import hashlib
+import io
 import json
-import multiprocessing as mp
 import os
+import re
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,11 +36,19 @@ from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
 from cadelac.evaluate.policy import PolicyContext, available_policies, make_policy
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.evaluate.scenarios import ScenarioConfig, available_scenarios, make_episodes
-from cadelac.io.dataset import DatasetAttrs, write_log
+from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, open_dataset, write_log
+from cadelac.procs import (
+    WorkerDiedError,
+    deferred_interrupts,
+    terminate_as_interrupt,
+    worker_pool,
+)
 from cadelac.robot import NominalModel, get_robot
 from cadelac.sim.world import ArmSim, SimConfig
 
 RESULTS_FILE = "eval_results.json"
+POLL_S = 0.1
+"""How often the parent looks at Ctrl-C/SIGTERM while it waits for workers."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +89,7 @@ class EvalConfig:
 
 def _run_chunk(config: EvalConfig, indices: list[int]) -> list[RolloutResult]:
     spec = get_robot(config.robot)
-    nominal = NominalModel(spec)
+    nominal = NominalModel.for_world(spec, config.sim.world)
     episodes = make_episodes(config.scenario, spec, config.scenario_config)
     context = PolicyContext(
         nominal=nominal,
@@ -112,41 +126,101 @@ def evaluate(
     force: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> EvalOutput:
-    """Run every episode of the scenario with the controller; write results into ``out_dir``."""
+    """Run every episode of the scenario with the controller; write results into ``out_dir``.
+
+    Each finished episode is stored at once in ``out_dir/episodes.partial/`` (see
+    :class:`EpisodeStore`). An interrupted evaluation (Ctrl-C, SIGTERM, a kill, a crash)
+    therefore keeps its finished episodes, and running it again with the same settings
+    runs only the missing ones; the result files are the same as an uninterrupted run's
+    (only the timing statistics and ``wall_seconds`` come from different runs). The worker
+    processes end with this process, however it ends (:mod:`cadelac.procs`).
+
+    Args:
+        force: overwrite existing results; discard stored episodes of an evaluation with
+            other settings (stored episodes of these settings are always reused: they are
+            what this run would compute).
+        on_progress: called with (finished episodes, all episodes), kept ones included.
+
+    Raises:
+        RunDirError: results exist without ``force``; stored episodes of other settings
+            without ``force``; an unusable ``run_dir``.
+        KeyboardInterrupt: on Ctrl-C or SIGTERM, once the workers are stopped; its message
+            says how many episodes are kept and how to continue.
+        WorkerDiedError: a worker process died (killed from outside, out of memory); the
+            message says the same.
+    """
     if workers < 1:
         raise ConfigError("workers must be >= 1")
     out_dir = Path(out_dir)
     if (out_dir / RESULTS_FILE).exists() and not force:
         raise RunDirError(f"{out_dir} already holds {RESULTS_FILE}; pass --force or another --out")
+    model_fp = _check_run_dir(config)
     spec = get_robot(config.robot)
     n = len(make_episodes(config.scenario, spec, config.scenario_config))
+    attrs = DatasetAttrs(
+        robot=config.robot,
+        dt=config.sim.control_dt,
+        joint_names=spec.joint_names,
+        config=json.loads(json.dumps(config.to_dict())),
+        seed=config.scenario_config.seed,
+        kind="eval-log",
+    )
+    identity = {
+        "cadelac_version": __version__,
+        "config": attrs.config,
+        "model_sha256": model_fp,
+        "episodes": n,
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
-    n_procs = min(workers, n)
+    store = EpisodeStore(out_dir / PARTIAL_DIR, identity, attrs, force=force)
+    finished = store.finished()
+    todo = [i for i in range(n) if i not in finished]
+    if finished and on_progress:
+        on_progress(len(finished), n)
+    # Two episodes per task: progress and storage stay fine-grained, and a worker builds its
+    # controller once per task.
+    chunks = [todo[k : k + 2] for k in range(0, len(todo), 2)]
+    n_procs = min(workers, len(chunks))
     start = time.perf_counter()
-    results: list[RolloutResult] = []
-    if n_procs <= 1:
-        for i in range(n):
-            results.extend(_run_chunk(config, [i]))
+
+    def keep(indices: list[int], results: list[RolloutResult]) -> None:
+        # A Ctrl-C now is acted on once these episodes are stored and reported.
+        with deferred_interrupts():
+            for i, r in zip(indices, results, strict=True):
+                finished[i] = store.add(i, r)
             if on_progress:
-                on_progress(len(results), n)
-    else:
-        # Smaller chunks give progress; each worker keeps its compiled controller per chunk.
-        small = [list(range(i, min(i + 2, n))) for i in range(0, n, 2)]
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=n_procs, mp_context=ctx) as pool:
-            for part in pool.map(_run_chunk, [config] * len(small), small):
-                results.extend(part)
-                if on_progress:
-                    on_progress(len(results), n)
+                on_progress(len(finished), n)
+
+    try:
+        with terminate_as_interrupt():
+            if n_procs <= 1:
+                for i in todo:
+                    keep([i], _run_chunk(config, [i]))
+            else:
+                # Signals are acted on between waits only (see deferred_interrupts).
+                with worker_pool(n_procs) as pool, deferred_interrupts() as signals:
+                    pending = {pool.submit(_run_chunk, config, c): c for c in chunks}
+                    while pending:
+                        done, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                        for fut in done:
+                            keep(pending.pop(fut), fut.result())
+                        signals.check()
+    except (KeyboardInterrupt, WorkerDiedError) as exc:
+        raise type(exc)(
+            (f"{exc}; " if isinstance(exc, WorkerDiedError) else "")
+            + f"{len(finished)} of {n} episodes are kept in {store.path}: run the same "
+            "command again to continue"
+        ) from None
     wall = time.perf_counter() - start
 
     deadline = config.sim.control_dt * 1e3
-    per_episode = [episode_metrics(r.record, r.diverged) for r in results]
-    total = np.concatenate([r.total_ms for r in results]) if results else np.zeros(0)
-    model = np.concatenate([r.model_ms for r in results]) if results else np.zeros(0)
+    ordered = [finished[i] for i in range(n)]
+    per_episode = [f.metrics for f in ordered]
+    total = np.concatenate([f.total_ms for f in ordered]) if ordered else np.zeros(0)
+    model = np.concatenate([f.model_ms for f in ordered]) if ordered else np.zeros(0)
     statuses: dict[str, int] = {}
-    for r in results:
-        for k, v in r.statuses.items():
+    for f in ordered:
+        for k, v in f.statuses.items():
             statuses[k] = statuses.get(k, 0) + v
     summary = {
         "format": "cadelac-eval-results",
@@ -169,52 +243,237 @@ def evaluate(
         "wall_seconds": wall,
         "episodes": per_episode,
     }
-    tmp = out_dir / (RESULTS_FILE + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out_dir / RESULTS_FILE)
-    _write_csv(out_dir / "metrics.csv", per_episode, spec.joint_names)
-    attrs = DatasetAttrs(
-        robot=config.robot,
-        dt=config.sim.control_dt,
-        joint_names=spec.joint_names,
-        config=json.loads(json.dumps(config.to_dict())),
-        seed=config.scenario_config.seed,
-        kind="eval-log",
-    )
-    write_log(out_dir / "episodes.h5", attrs, [r.record for r in results], force=True)
+    # The log from the stored episodes (as a resumed run must), so that every run writes it
+    # alike; eval_results.json last: its presence marks a complete evaluation.
+    with deferred_interrupts():
+        records = [store.record(i) for i in range(n)]
+        write_log(out_dir / "episodes.h5", attrs, records, force=True)
+        _write_csv(out_dir / "metrics.csv", per_episode, spec.joint_names)
+        _write_text_atomic(out_dir / RESULTS_FILE, json.dumps(summary, indent=2))
+        store.remove()
     return EvalOutput(out_dir, summary)
 
 
-def _write_csv(path: Path, episodes: list[dict[str, Any]], joints: tuple[str, ...]) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(
-            [
-                "episode",
-                "env_id",
-                "traj_id",
-                "payload_mass",
-                "diverged",
-                "joint",
-                "position_rmse",
-                "velocity_rmse",
-                "residual_rmse",
-                "ee_rmse",
-            ]
-        )
-        for e in episodes:
-            for j, name in enumerate(joints):
-                w.writerow(
-                    [
-                        e["name"],
-                        e["env_id"],
-                        e["traj_id"],
-                        e["payload_mass"],
-                        e["diverged"],
-                        name,
-                        e["position_rmse"][j],
-                        e["velocity_rmse"][j],
-                        e["residual_rmse"][j],
-                        e["ee_rmse"],
-                    ]
+def _check_run_dir(config: EvalConfig) -> str | None:
+    """Check ``config.run_dir`` before any work; the SHA-256 of the checkpoint it serves.
+
+    For the cadelac controller, a run directory must be one ``cadelac train`` made, with a
+    readable ``config.yaml`` and ``meta.json`` (:meth:`RunDir.open`) and a best checkpoint.
+    The digest ties stored episodes to the weights that produced them, so a resumed
+    evaluation never mixes episodes of two models.
+    """
+    # Only the cadelac controller loads the run; the others ignore --run.
+    if not config.run_dir or config.controller != "cadelac":
+        return None
+    p = Path(config.run_dir)
+    if p.is_dir():
+        from cadelac.io.rundir import RunDir
+
+        p = RunDir.open(p).checkpoint_path("best")
+    if not p.is_file():
+        return None
+    h = hashlib.sha256()
+    with p.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    """Write under a temporary name, fsync, rename: a reader sees the old or the new file."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with tmp.open("w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+PARTIAL_DIR = "episodes.partial"
+"""Sub-directory of the output directory holding the episodes an evaluation has finished."""
+
+_PARTIAL_FORMAT = "cadelac-eval-partial"
+_EPISODE_RE = re.compile(r"^ep_(\d{5})\.(json|h5)$")
+# Temporary files of this module and of write_log (names differ; both hold ".tmp").
+_TMP_RE = re.compile(r"^\.?(meta\.json|ep_\d{5}\.(json|h5))\.tmp")
+
+
+@dataclass(frozen=True)
+class FinishedEpisode:
+    """What the results need of one finished episode (its log stays on disk)."""
+
+    metrics: dict[str, Any]  # computed from the in-memory (float64) record
+    total_ms: np.ndarray
+    model_ms: np.ndarray
+    statuses: dict[str, int]
+
+
+class EpisodeStore:
+    """The finished episodes of one evaluation, each stored as soon as it finishes.
+
+    Layout::
+
+        <out>/episodes.partial/meta.json     what the episodes belong to (settings, version,
+                                             model digest); checked before reuse
+        <out>/episodes.partial/ep_00012.h5   the episode's log (dataset format, kind eval-log)
+        <out>/episodes.partial/ep_00012.json its metrics, controller times, solver statuses
+
+    Every file is written under a temporary name and renamed into place; the ``.json`` is
+    written after the ``.h5``, so an episode counts as finished only when both are whole.
+    Metrics are stored as computed from the in-memory record, so a resumed evaluation
+    reports exactly what an uninterrupted one does. Stored episodes are plain HDF5 and JSON:
+    nothing read back can execute code.
+
+    Args:
+        path: the directory.
+        identity: what the episodes belong to; stored ones are reused only when it matches.
+        attrs: file attributes of the episode logs.
+        force: discard stored episodes whose identity differs (else refuse them).
+
+    Raises:
+        RunDirError: stored episodes of another identity or an unreadable ``meta.json``
+            (without ``force``).
+    """
+
+    def __init__(
+        self, path: Path, identity: dict[str, Any], attrs: DatasetAttrs, *, force: bool
+    ) -> None:
+        self.path = Path(path)
+        self.attrs = attrs
+        self.identity = {"format": _PARTIAL_FORMAT, "version": 1, **identity}
+        meta = self.path / "meta.json"
+        if self.path.exists():
+            differ = self._differences(meta)
+            if not differ:
+                self._remove_temporaries()
+                return
+            if not force:
+                count = len(self.finished())
+                raise RunDirError(
+                    f"{self.path} holds {count} finished episode(s) of an evaluation with other "
+                    f"settings (differs in: {', '.join(differ)}); rerun with those settings to "
+                    "finish it, or pass --force to discard them"
                 )
+            self.remove()
+        self.path.mkdir(parents=True, exist_ok=True)
+        _write_text_atomic(meta, json.dumps(self.identity, indent=2, sort_keys=True))
+
+    def _differences(self, meta: Path) -> list[str]:
+        from cadelac.io.rundir import diff_configs
+
+        try:
+            stored = json.loads(meta.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            return [f"meta.json unreadable ({e.__class__.__name__})"]
+        if not isinstance(stored, dict):
+            return ["meta.json is not a JSON object"]
+        return diff_configs(stored, self.identity)
+
+    def _remove_temporaries(self) -> None:
+        # Left by a run killed mid-write; never complete, always safe to delete.
+        for p in self.path.iterdir():
+            if _TMP_RE.match(p.name):
+                p.unlink(missing_ok=True)
+
+    def _files(self, index: int) -> tuple[Path, Path]:
+        return self.path / f"ep_{index:05d}.h5", self.path / f"ep_{index:05d}.json"
+
+    def finished(self) -> dict[int, FinishedEpisode]:
+        """The stored episodes by index (those whose two files are whole)."""
+        out: dict[int, FinishedEpisode] = {}
+        if not self.path.is_dir():
+            return out
+        for p in sorted(self.path.glob("ep_*.json")):
+            m = _EPISODE_RE.match(p.name)
+            if not m or not self._files(int(m.group(1)))[0].is_file():
+                continue
+            try:
+                d = json.loads(p.read_text(encoding="utf-8"))
+                ep = FinishedEpisode(
+                    metrics=dict(d["metrics"]),
+                    total_ms=np.asarray(d["total_ms"], dtype=np.float64),
+                    model_ms=np.asarray(d["model_ms"], dtype=np.float64),
+                    statuses={str(k): int(v) for k, v in dict(d["statuses"]).items()},
+                )
+            except (OSError, ValueError, KeyError, TypeError):
+                continue  # not whole: the episode is run again
+            out[int(m.group(1))] = ep
+        return out
+
+    def add(self, index: int, result: RolloutResult) -> FinishedEpisode:
+        """Store one finished episode: its log, then its metrics (the completion mark)."""
+        h5, js = self._files(index)
+        write_log(h5, self.attrs, [result.record], force=True)
+        ep = FinishedEpisode(
+            metrics=episode_metrics(result.record, result.diverged),
+            total_ms=np.asarray(result.total_ms, dtype=np.float64),
+            model_ms=np.asarray(result.model_ms, dtype=np.float64),
+            statuses={str(k): int(v) for k, v in result.statuses.items()},
+        )
+        doc = {
+            "metrics": ep.metrics,
+            "total_ms": ep.total_ms.tolist(),
+            "model_ms": ep.model_ms.tolist(),
+            "statuses": ep.statuses,
+        }
+        _write_text_atomic(js, json.dumps(doc))
+        return ep
+
+    def record(self, index: int) -> EpisodeRecord:
+        """The stored log of episode ``index``."""
+        h5 = self._files(index)[0]
+        with open_dataset(h5) as ds:
+            return ds.episode(ds.episode_names[0])
+
+    def remove(self) -> None:
+        """Delete the files this class writes, then the directory if nothing else is left.
+
+        A file someone else put there is kept (with the directory): deleting only what this
+        class wrote can never lose anyone's work.
+        """
+        if not self.path.is_dir():
+            return
+        for p in self.path.iterdir():
+            if p.name == "meta.json" or _EPISODE_RE.match(p.name) or _TMP_RE.match(p.name):
+                p.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            self.path.rmdir()
+
+
+def _write_csv(path: Path, episodes: list[dict[str, Any]], joints: tuple[str, ...]) -> None:
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(
+        [
+            "episode",
+            "env_id",
+            "traj_id",
+            "payload_mass",
+            "diverged",
+            "joint",
+            "position_rmse",
+            "velocity_rmse",
+            "residual_rmse",
+            "ee_rmse",
+        ]
+    )
+    for e in episodes:
+        for j, name in enumerate(joints):
+            w.writerow(
+                [
+                    e["name"],
+                    e["env_id"],
+                    e["traj_id"],
+                    e["payload_mass"],
+                    e["diverged"],
+                    name,
+                    e["position_rmse"][j],
+                    e["velocity_rmse"][j],
+                    e["residual_rmse"][j],
+                    e["ee_rmse"],
+                ]
+            )
+    _write_text_atomic(path, buf.getvalue())
