@@ -50,14 +50,17 @@ def train_from_cli(
         epochs: overrides the preset's epoch count.
         config: overrides as a nested mapping (the contents of ``--config FILE``).
         resume: continue the run in ``run`` from its last checkpoint; its stored config is
-            then the base (``preset`` is ignored) and ``config``/``epochs`` apply on top.
+            then the base (``preset`` is ignored) and ``config``/``epochs`` apply on top. A
+            run stopped before its first checkpoint starts over from its stored config.
     """
     if resume and (Path(run) / "config.yaml").is_file():
-        # The stored config is the base of a resumed run, whatever the preset says.
-        from cadelac.io.rundir import RunDir
+        # The stored config is the base of a resumed run, whatever the preset says. Read
+        # without requiring meta.json: a run killed while being created lacks it, and the
+        # training loop starts such a run over (nothing was trained).
+        from cadelac.io.rundir import read_config_file
         from cadelac.training.config import merge_config
 
-        stored = RunDir.open(run).stored_config()
+        stored = read_config_file(Path(run) / "config.yaml")
         merged = merge_config(stored, dict(config or {}))
         if epochs is not None:
             merged["epochs"] = int(epochs)

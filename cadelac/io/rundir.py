@@ -11,8 +11,12 @@ Layout::
     <run>/<name>.json            anything written with write_json (eval results, ...)
 
 A directory that exists and is not empty is never reused unless the caller resumes it, so a
-finished run cannot be overwritten by accident. Every file is written under a temporary name
-and renamed into place, so a crash never leaves a half-written file.
+finished run cannot be overwritten by accident; the one exception is a run stopped before its
+first checkpoint, which holds no work (:func:`is_untrained`). Every file is written under a
+temporary name and renamed into place, so a crash never leaves a half-written file.
+``config.yaml`` and ``meta.json`` are checked when a run directory is opened: a malformed
+file, a YAML tag such as ``!!python/object`` or anything but a mapping is refused with one
+line naming the file (:func:`read_config_file`).
 
 Checkpoints are loaded with ``torch.load(..., weights_only=True)``: a checkpoint state may hold
 only tensors, ``torch.dtype``/``torch.Size``/``torch.device`` and plain containers (dict, list,
@@ -29,6 +33,7 @@ import json
 import os
 import pickle
 import platform
+import re
 import shutil
 import sys
 from collections import OrderedDict
@@ -52,6 +57,9 @@ CONFIG_FILE = "config.yaml"
 META_FILE = "meta.json"
 METRICS_FILE = "metrics.csv"
 CHECKPOINT_DIR = "checkpoints"
+INTERRUPTED_CHECKPOINT = "interrupted.pt"
+"""A checkpoint saved in the middle of an epoch (Ctrl-C); never an epoch file, which best.pt
+may point at."""
 DEFAULT_KEEP_LAST = 3
 """Epoch checkpoints kept besides the best one."""
 
@@ -82,6 +90,14 @@ def _fsync_dir(path: Path) -> None:
 
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+_TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
+
+
+def _is_tmp(name: str) -> bool:
+    """A temporary file of :func:`_tmp_name` (left behind only by a killed writer)."""
+    return bool(_TMP_RE.match(name))
 
 
 @contextlib.contextmanager
@@ -145,6 +161,119 @@ def diff_configs(stored: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]
         return [] if a == b else [prefix or "<root>"]
 
     return walk(_plain(dict(stored)), _plain(dict(new)), "")
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line out of a YAML error (its default text spans several, with a snippet)."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        what = exc.problem or exc.context or type(exc).__name__
+        mark = exc.problem_mark or exc.context_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return f"{what}{where}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a run's ``config.yaml`` with ``yaml.safe_load``; it must be a mapping.
+
+    An empty file gives ``{}``. Tags that construct objects (``!!python/...``) are refused by
+    the safe loader, never executed.
+
+    Raises:
+        RunDirError: unreadable, not YAML, a refused tag or not a mapping; one line that
+            names the file and says what to do.
+    """
+    p = Path(path)
+    fix = "restore the file `cadelac train` wrote, or train a new run"
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{p}: cannot read the run's config ({e}); {fix}") from None
+    try:
+        loaded = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise RunDirError(f"{p} is not a valid run config: {_yaml_problem(e)}; {fix}") from None
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, dict):
+        raise RunDirError(
+            f"{p} must hold a mapping of config keys, got a {type(loaded).__name__}; {fix}"
+        )
+    bad = [k for k in loaded if not isinstance(k, str)]
+    if bad:
+        raise RunDirError(f"{p}: config keys must be strings, got {bad[0]!r}; {fix}")
+    return loaded
+
+
+def is_untrained(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a run directory stopped before its first checkpoint.
+
+    True when it holds nothing but what :meth:`RunDir.create` writes before training saves
+    anything (``config.yaml``, ``meta.json``, an empty ``checkpoints/``, an empty
+    ``metrics.csv``) and temporary files of a killed writer. Such a directory holds no work,
+    so a fresh run may reuse it. False for a missing path, a file, an empty directory (that
+    needs no reuse) and anything holding a checkpoint, a metrics row or a foreign file.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        return False
+    entries = list(p.iterdir())
+    if not entries:
+        return False
+    for entry in entries:
+        name = entry.name
+        if _is_tmp(name) or (name in (CONFIG_FILE, META_FILE) and entry.is_file()):
+            continue
+        if name == METRICS_FILE and entry.is_file() and entry.stat().st_size == 0:
+            continue
+        if (
+            name == CHECKPOINT_DIR
+            and entry.is_dir()
+            and not entry.is_symlink()
+            and all(_is_tmp(c.name) for c in entry.iterdir())
+        ):
+            continue
+        return False
+    return True
+
+
+def _epoch_files(checkpoint_dir: Path) -> list[int]:
+    out = []
+    if checkpoint_dir.is_dir():
+        for p in checkpoint_dir.glob("epoch_*.pt"):
+            with contextlib.suppress(ValueError):
+                out.append(int(p.stem.removeprefix("epoch_")))
+    return sorted(out)
+
+
+def _occupied_message(p: Path) -> str:
+    """Why a fresh run cannot use ``p``, naming what it holds and what to do instead."""
+    ckpt = p / CHECKPOINT_DIR
+    epochs = _epoch_files(ckpt)
+    if epochs or (ckpt / "last.pt").exists() or (ckpt / INTERRUPTED_CHECKPOINT).exists():
+        held = f"checkpoints up to epoch {epochs[-1]}" if epochs else "a checkpoint"
+        return (
+            f"run directory {p} already exists and holds a trained run ({held}); pass "
+            "--resume to continue it, or choose another --run"
+        )
+    if (p / CONFIG_FILE).is_file() and (p / META_FILE).is_file():
+        return (
+            f"run directory {p} already exists and is not empty (it holds {METRICS_FILE} "
+            "rows); pass --resume to continue that run or choose another output path"
+        )
+    names = sorted(e.name for e in p.iterdir())
+    shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
+    return (
+        f"run directory {p} already exists and is not empty ({shown}), and it is not a "
+        "cadelac run; choose another output path"
+    )
+
+
+def _remove_leftovers(p: Path) -> None:
+    """Delete what a run stopped before its first checkpoint left (see is_untrained)."""
+    for entry in [*p.iterdir(), *(p / CHECKPOINT_DIR).glob(".*")]:
+        if entry.is_file() and (_is_tmp(entry.name) or entry.name == METRICS_FILE):
+            entry.unlink(missing_ok=True)
 
 
 def _package_versions() -> dict[str, str | None]:
@@ -228,26 +357,25 @@ class RunDir:
         files are kept, ``meta.json`` gains an entry under ``"resumed"``, and the stored
         config is left for the caller to compare (:meth:`stored_config`, :func:`diff_configs`).
 
+        A directory left by a run stopped before its first checkpoint (:func:`is_untrained`)
+        holds no work: a fresh run writes its own ``config.yaml`` and ``meta.json`` over it.
+
         Raises:
-            RunDirError: the directory exists and is not empty without ``resume``; with
-                ``resume``, it is missing or not a run directory.
+            RunDirError: the directory exists and is not empty (and not untrained) without
+                ``resume``; with ``resume``, it is missing or not a run directory.
         """
         p = Path(path)
         if resume:
             run = cls.open(p, keep_last=keep_last)
-            meta = run.meta()
-            meta.setdefault("resumed", []).append(
-                {"created": _now_iso(), "command": list(sys.argv), "seed": int(seed)}
-                | ({"extra": _plain(dict(extra), "extra")} if extra else {})
-            )
-            run.write_json(META_FILE, meta)
+            run.record_resume(seed=seed, extra=extra)
             return run
-        if p.exists() and (not p.is_dir() or any(p.iterdir())):
-            raise RunDirError(
-                f"run directory {p} already exists and is not empty; pass --resume to continue "
-                "that run or choose another output path"
-            )
+        if p.exists() and not p.is_dir():
+            raise RunDirError(f"run directory {p} already exists and is a file; choose another")
         plain_config = _plain(dict(config))
+        if p.is_dir() and any(p.iterdir()):
+            if not is_untrained(p):
+                raise RunDirError(_occupied_message(p))
+            _remove_leftovers(p)
         meta = {
             "cadelac_version": __version__,
             "python": platform.python_version(),
@@ -271,8 +399,12 @@ class RunDir:
     def open(cls, path: str | os.PathLike[str], *, keep_last: int = DEFAULT_KEEP_LAST) -> RunDir:
         """Open an existing run directory (for ``eval``, ``deploy``, resumed training).
 
+        ``config.yaml`` and ``meta.json`` are read and checked here, so that a damaged or
+        foreign file is refused before any work starts.
+
         Raises:
-            RunDirError: ``path`` is missing or lacks ``config.yaml`` / ``meta.json``.
+            RunDirError: ``path`` is missing, lacks ``config.yaml`` / ``meta.json``, or one
+                of them is unreadable, malformed or not a mapping.
         """
         p = Path(path)
         if not p.is_dir():
@@ -283,7 +415,22 @@ class RunDir:
                 f"{p} is not a cadelac run directory (missing {', '.join(missing)}); "
                 "point to a directory made by `cadelac train`"
             )
-        return cls(p, keep_last)
+        run = cls(p, keep_last)
+        run.stored_config()
+        run.meta()
+        return run
+
+    def record_resume(self, *, seed: int, extra: Mapping[str, Any] | None = None) -> None:
+        """Add an entry under ``"resumed"`` in ``meta.json`` (time, command line, seed, extra).
+
+        Call it once the resume has been accepted: a refused resume must leave no trace.
+        """
+        meta = self.meta()
+        meta.setdefault("resumed", []).append(
+            {"created": _now_iso(), "command": list(sys.argv), "seed": int(seed)}
+            | ({"extra": _plain(dict(extra), "extra")} if extra else {})
+        )
+        self.write_json(META_FILE, meta)
 
     # -- paths
     @property
@@ -304,22 +451,17 @@ class RunDir:
 
     # -- config and metadata
     def stored_config(self) -> dict[str, Any]:
-        """The config saved at creation (``yaml.safe_load``)."""
-        try:
-            loaded = yaml.safe_load(self.config_path.read_text(encoding="utf-8"))
-        except (OSError, yaml.YAMLError) as e:
-            raise RunDirError(f"{self.config_path}: unreadable config ({e})") from e
-        if loaded is None:
-            return {}
-        if not isinstance(loaded, dict):
-            raise RunDirError(f"{self.config_path}: expected a mapping, got {type(loaded)}")
-        return loaded
+        """The config saved at creation (:func:`read_config_file`)."""
+        return read_config_file(self.config_path)
 
     def meta(self) -> dict[str, Any]:
         """The contents of ``meta.json``."""
         meta = self.read_json(META_FILE)
         if not isinstance(meta, dict):
-            raise RunDirError(f"{self.meta_path}: expected a JSON object")
+            raise RunDirError(
+                f"{self.meta_path} must hold a JSON object, got a {type(meta).__name__}; "
+                "restore the file `cadelac train` wrote, or train a new run"
+            )
         return meta
 
     # -- JSON files
@@ -348,7 +490,7 @@ class RunDir:
         except FileNotFoundError as e:
             raise RunDirError(f"{p} does not exist") from e
         except (OSError, ValueError) as e:
-            raise RunDirError(f"{p}: unreadable JSON ({e})") from e
+            raise RunDirError(f"{p}: unreadable JSON ({e})") from None
 
     # -- metrics
     def append_metrics(self, row: Mapping[str, Any]) -> None:
@@ -385,6 +527,48 @@ class RunDir:
         with open(self.metrics_path, newline="", encoding="utf-8") as fh:
             return next(csv.reader(fh), None)
 
+    def reconcile_metrics(self, epoch: int, row: Mapping[str, Any] | None) -> bool:
+        """Make ``metrics.csv`` agree with a checkpoint of ``epoch`` completed epochs.
+
+        For a resumed run. A kill can leave three disagreements, all repaired here: a torn
+        last line (dropped), rows of epochs after ``epoch`` (dropped: no checkpoint holds
+        their weights, and the resumed run writes them again), and the row of ``epoch``
+        itself missing (a kill between the checkpoint and its row): ``row``, the copy the
+        checkpoint carries, is appended. Needs an ``epoch`` column; a file without one is
+        left alone. Returns whether the file changed.
+        """
+        changed = False
+        if self.metrics_path.is_file() and self.metrics_path.stat().st_size > 0:
+            text = self.metrics_path.read_text(encoding="utf-8")
+            lines = text.splitlines(keepends=True)
+            header = next(csv.reader([lines[0]]), [])
+            if "epoch" not in header or not lines[0].endswith("\n"):
+                return False
+            col = header.index("epoch")
+            kept = [lines[0]]
+            for line in lines[1:]:
+                if not line.endswith("\n"):
+                    break  # torn by a kill mid-write; the rest cannot exist
+                fields = next(csv.reader([line]), [])
+                try:
+                    if int(fields[col]) > epoch:
+                        continue
+                except (IndexError, ValueError):
+                    continue
+                kept.append(line)
+            if len(kept) != len(lines):
+                _write_text_atomic(self.metrics_path, "".join(kept))
+                changed = True
+        if (
+            row is not None
+            and epoch >= 1
+            and int(row.get("epoch", -1)) == epoch
+            and not any(int(r["epoch"]) == epoch for r in self.read_metrics())
+        ):
+            self.append_metrics(row)
+            changed = True
+        return changed
+
     def read_metrics(self) -> list[dict[str, str]]:
         """All rows of ``metrics.csv`` as strings (empty list when none was written)."""
         if not self.metrics_path.is_file():
@@ -398,29 +582,36 @@ class RunDir:
 
     def checkpoint_epochs(self) -> list[int]:
         """Epochs with a checkpoint file, ascending."""
-        if not self.checkpoint_dir.is_dir():
-            return []
-        out = []
-        for p in self.checkpoint_dir.glob("epoch_*.pt"):
-            with contextlib.suppress(ValueError):
-                out.append(int(p.stem.removeprefix("epoch_")))
-        return sorted(out)
+        return _epoch_files(self.checkpoint_dir)
 
-    def save_checkpoint(self, state: Mapping[str, Any], epoch: int, *, best: bool) -> Path:
+    def save_checkpoint(
+        self, state: Mapping[str, Any], epoch: int, *, best: bool, interrupted: bool = False
+    ) -> Path:
         """Save ``state`` as ``checkpoints/epoch_XXXX.pt`` and point ``last.pt`` at it.
 
-        With ``best`` ``best.pt`` points at it too. Epoch files beyond the newest
-        :attr:`keep_last` are deleted, except the one ``best.pt`` links to. ``state`` must
-        hold only tensors and plain containers (see the module docstring).
+        With ``best`` ``best.pt`` points at it too. With ``interrupted`` (a checkpoint in
+        the middle of an epoch) the file is ``checkpoints/interrupted.pt`` instead: an epoch
+        file may be what ``best.pt`` points at, and must keep the weights it was saved
+        with. Epoch files beyond the newest :attr:`keep_last` are deleted, except the one
+        ``best.pt`` links to; an interrupted checkpoint is deleted once ``last.pt`` moves
+        on. ``state`` must hold only tensors and plain containers (see the module
+        docstring).
 
         Raises:
-            RunDirError: ``state`` holds objects a ``weights_only`` load would refuse.
+            RunDirError: ``state`` holds objects a ``weights_only`` load would refuse, or
+                ``best`` with ``interrupted``.
         """
         if epoch < 0:
             raise RunDirError(f"epoch must be >= 0, got {epoch}")
+        if best and interrupted:
+            raise RunDirError("an interrupted (mid-epoch) checkpoint cannot be the best one")
         _check_weights_only(dict(state), "state")
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        target = self.epoch_checkpoint_path(epoch)
+        target = (
+            self.checkpoint_dir / INTERRUPTED_CHECKPOINT
+            if interrupted
+            else self.epoch_checkpoint_path(epoch)
+        )
         import torch
 
         with _atomic_path(target) as tmp:
@@ -460,6 +651,44 @@ class RunDir:
             p = self.epoch_checkpoint_path(e)
             if p not in keep and p != best:
                 p.unlink(missing_ok=True)
+        interrupted = self.checkpoint_dir / INTERRUPTED_CHECKPOINT
+        if interrupted not in keep and last.is_symlink():
+            interrupted.unlink(missing_ok=True)
+
+    def repair_links(self, best_epoch: int | None = None) -> list[str]:
+        """Restore ``last.pt`` / ``best.pt`` that a kill inside :meth:`save_checkpoint` left
+        missing; returns the aliases restored.
+
+        Every checkpoint file is complete (written and renamed before any alias moves), so
+        the newest one is what ``last.pt`` was about to name. ``best.pt`` is pointed at the
+        file of ``best_epoch`` (from the checkpoint's state) when that file exists.
+        """
+        restored = []
+        last = self.checkpoint_dir / "last.pt"
+        epochs = self.checkpoint_epochs()
+        if not last.exists() and epochs:
+            newest = self.epoch_checkpoint_path(epochs[-1])
+            interrupted = self.checkpoint_dir / INTERRUPTED_CHECKPOINT
+            if interrupted.is_file() and interrupted.stat().st_mtime_ns > newest.stat().st_mtime_ns:
+                newest = interrupted
+            self._point("last.pt", newest)
+            restored.append("last")
+        best = self.checkpoint_dir / "best.pt"
+        if best_epoch is not None and best_epoch >= 1 and not best.exists():
+            target = self.epoch_checkpoint_path(best_epoch)
+            if target.is_file():
+                self._point("best.pt", target)
+                restored.append("best")
+        return restored
+
+    def _holdings(self) -> str:
+        """What ``checkpoints/`` holds, in words, for error messages."""
+        epochs = self.checkpoint_epochs()
+        if epochs:
+            return "it holds the epoch checkpoints " + ", ".join(str(e) for e in epochs)
+        if (self.checkpoint_dir / INTERRUPTED_CHECKPOINT).is_file():
+            return f"it holds only {INTERRUPTED_CHECKPOINT}"
+        return "it holds no checkpoint: training stopped before saving one"
 
     def checkpoint_path(self, which: Literal["last", "best"] | str | os.PathLike[str]) -> Path:
         """Resolve ``"last"``, ``"best"``, a file name in ``checkpoints/`` or a path."""
@@ -467,14 +696,17 @@ class RunDir:
             p = self.checkpoint_dir / f"{which}.pt"
             if not p.exists():
                 raise RunDirError(
-                    f"no '{which}' checkpoint in {self.checkpoint_dir}; has training saved one?"
+                    f"no '{which}' checkpoint in {self.checkpoint_dir} ({self._holdings()})"
                 )
             return p
         p = Path(which)
         if not p.is_absolute() and not p.exists():
             p = self.checkpoint_dir / p
         if not p.is_file():
-            raise RunDirError(f"checkpoint {which} not found (looked in {self.checkpoint_dir})")
+            raise RunDirError(
+                f"checkpoint {which} not found (looked in {self.checkpoint_dir}; "
+                f"{self._holdings()})"
+            )
         return p
 
     def load_checkpoint(

@@ -15,9 +15,13 @@ Reliability:
   ``--resume`` from any checkpoint, even one written mid-epoch by Ctrl-C, continues with
   exactly the draws of an uninterrupted run;
 * a NaN/inf loss stops the run with :class:`TrainingDivergedError`, without overwriting the
-  last good checkpoint;
-* Ctrl-C (SIGINT) finishes the current batch, saves a checkpoint and raises
-  ``KeyboardInterrupt``.
+  checkpoints already saved;
+* Ctrl-C (SIGINT) or SIGTERM finishes the current batch, saves a checkpoint and raises
+  ``KeyboardInterrupt``;
+* a kill at any point loses at most the work since the last checkpoint: each checkpoint
+  carries its epoch's ``metrics.csv`` row, which a resume restores if the kill came between
+  the two; a run killed before its first checkpoint can be resumed or started again in the
+  same directory; a refused resume (other config or data) changes nothing on disk.
 """
 
 from __future__ import annotations
@@ -38,9 +42,10 @@ from torch import Tensor
 
 from cadelac.dynamics.model import ContextualDeLaN
 from cadelac.dynamics.runtime import MODEL_KEY
-from cadelac.errors import CadelacError, ConfigError
+from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io.dataset import dataset_fingerprint, validate_dataset
-from cadelac.io.rundir import RunDir, diff_configs
+from cadelac.io.rundir import RunDir, diff_configs, is_untrained
+from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
 from cadelac.training.data import TrainingData, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
@@ -53,7 +58,7 @@ RESUMABLE_KEYS = frozenset({"epochs", "device", "threads", "val_batch_size", "co
 
 
 class TrainingDivergedError(CadelacError):
-    """The loss became NaN or infinite; the last good checkpoint is kept."""
+    """The loss became NaN or infinite; the checkpoints already saved are kept."""
 
 
 @dataclass(frozen=True)
@@ -154,22 +159,24 @@ def nominal_rmse(windows: WindowSet) -> Tensor:
 
 @contextlib.contextmanager
 def _sigint_flag() -> Iterator[list[bool]]:
-    """Turn SIGINT into a flag checked between batches (a half-applied Adam step is never
-    saved); outside the main thread nothing is installed."""
+    """Turn SIGINT and SIGTERM into a flag checked between batches (a half-applied Adam
+    step is never saved, and SIGTERM stops as cleanly as Ctrl-C); outside the main thread
+    nothing is installed."""
     flag = [False]
 
     def handler(signum: int, frame: object) -> None:
         flag[0] = True
 
     try:
-        previous = signal.signal(signal.SIGINT, handler)
+        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
         yield flag
         return
     try:
         yield flag
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _state(
@@ -180,6 +187,7 @@ def _state(
     best: tuple[float, int],
     partial: tuple[float, int],
     config: TrainConfig,
+    metrics_row: dict[str, Any] | None,
 ) -> dict[str, Any]:
     return {
         MODEL_KEY: model.to_payload(),
@@ -191,15 +199,30 @@ def _state(
         "partial_loss_sum": partial[0],
         "partial_batches": partial[1],
         "train_config": config.to_dict(),
+        # The metrics.csv row of epoch `epoch`, restored on resume if a kill took it.
+        "metrics_row": metrics_row,
     }
 
 
 def _open_run(
     run: Path, config: TrainConfig, resume: bool, extra: dict[str, Any]
 ) -> tuple[RunDir, dict[str, Any] | None]:
-    if not resume:
+    """The run directory and, when resuming, the checkpoint to continue from.
+
+    A run stopped before its first checkpoint (:func:`is_untrained`) has nothing to resume:
+    with ``resume`` it starts over from its stored config (the caller read it), without it
+    a fresh run reuses the directory. A resume is recorded in ``meta.json`` only once it is
+    accepted, so a refused one changes nothing.
+    """
+    if not resume or is_untrained(run):
+        if resume and not (run / "config.yaml").is_file():
+            raise RunDirError(
+                f"{run} holds no checkpoint and no config.yaml (a run stopped before training "
+                "began): there is nothing to resume; start it again without --resume, with "
+                "the same --run"
+            )
         return RunDir.create(run, config.to_dict(), seed=config.seed, extra=extra), None
-    rd = RunDir.create(run, config.to_dict(), resume=True, seed=config.seed, extra=extra)
+    rd = RunDir.open(run)
     differ = [
         k for k in diff_configs(rd.stored_config(), config.to_dict()) if k not in RESUMABLE_KEYS
     ]
@@ -208,12 +231,18 @@ def _open_run(
             f"cannot resume {run}: the config differs from the stored one in {', '.join(differ)} "
             f"(only {', '.join(sorted(RESUMABLE_KEYS))} may change)"
         )
-    stored_fp = rd.meta().get("extra", {}).get("dataset_fingerprint")
+    stored_extra = rd.meta().get("extra")
+    stored_fp = stored_extra.get("dataset_fingerprint") if isinstance(stored_extra, dict) else None
     if stored_fp is not None and stored_fp != extra["dataset_fingerprint"]:
         raise ConfigError(
             f"cannot resume {run}: it was trained on another dataset (fingerprint differs)"
         )
-    return rd, rd.load_checkpoint("last")
+    rd.repair_links()
+    state = rd.load_checkpoint("last")
+    rd.repair_links(best_epoch=int(state.get("best_epoch", 0)))
+    rd.reconcile_metrics(int(state["epoch"]), state.get("metrics_row"))
+    rd.record_resume(seed=config.seed, extra=extra)
+    return rd, state
 
 
 def train(
@@ -226,13 +255,27 @@ def train(
 ) -> TrainResult:
     """Train a context-aware residual DeLaN on ``data_path`` into the run directory ``run``.
 
+    SIGTERM is handled like Ctrl-C throughout (see the module docstring).
+
     Raises:
-        RunDirError: ``run`` exists (without ``resume``) or is not a run (with it).
+        RunDirError: ``run`` holds a run (without ``resume``) or is not one (with it).
         DatasetError: the dataset does not fit the model (joints, schema, split).
         ConfigError: a resumed run with a different config or dataset.
         TrainingDivergedError: NaN/inf loss.
-        KeyboardInterrupt: after saving a checkpoint on Ctrl-C.
+        KeyboardInterrupt: after saving a checkpoint on Ctrl-C or SIGTERM.
     """
+    with terminate_as_interrupt():
+        return _train(data_path, run, config, resume=resume, callbacks=callbacks)
+
+
+def _train(
+    data_path: str | os.PathLike[str],
+    run: str | os.PathLike[str],
+    config: TrainConfig,
+    *,
+    resume: bool,
+    callbacks: TrainCallbacks | None,
+) -> TrainResult:
     run = Path(run)
     device = resolve_device(config.device)
     if device.type == "cpu":
@@ -273,12 +316,14 @@ def train(
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
     partial = (0.0, 0)
+    last_row: dict[str, Any] | None = None
     if state is not None:
         model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
         opt.load_state_dict(state["optimizer"])
         start_epoch, start_batch = int(state["epoch"]), int(state["batch"])
         best = (float(state["best_val_loss"]), int(state["best_epoch"]))
         partial = (float(state["partial_loss_sum"]), int(state["partial_batches"]))
+        last_row = state.get("metrics_row")
 
     augment = NoiseAugmenter(config.noise, device, torch.float32)
     n, B = len(train_set), config.batch_size
@@ -323,10 +368,9 @@ def train(
                 )
                 value = float(loss.detach())
                 if not math.isfinite(value):
-                    last_path = rd.checkpoint_dir / "last.pt"
                     raise TrainingDivergedError(
                         f"loss is {value} at epoch {epoch + 1}, batch {b + 1}/{n_batches}; "
-                        f"training stopped, the last good checkpoint is {last_path}. "
+                        f"training stopped, {_kept_checkpoint(rd)}. "
                         "Lower lr or check the dataset for outliers."
                     )
                 loss.backward()
@@ -341,9 +385,12 @@ def train(
                     if next_batch == n_batches:  # finished the epoch's steps: still validate
                         break
                     rd.save_checkpoint(
-                        _state(model, opt, epoch, next_batch, best, (loss_sum, done), config),
+                        _state(
+                            model, opt, epoch, next_batch, best, (loss_sum, done), config, last_row
+                        ),
                         epoch,
                         best=False,
+                        interrupted=True,
                     )
                     raise KeyboardInterrupt(
                         f"interrupted at epoch {epoch + 1}, batch {next_batch}; checkpoint saved, "
@@ -355,9 +402,6 @@ def train(
             is_best = val_loss < best[0]
             if is_best:
                 best = (val_loss, epoch + 1)
-            rd.save_checkpoint(
-                _state(model, opt, epoch + 1, 0, best, (0.0, 0), config), epoch + 1, best=is_best
-            )
             stats = EpochStats(
                 epoch + 1,
                 loss_sum / max(done, 1),
@@ -367,7 +411,15 @@ def train(
                 time.perf_counter() - t0,
                 is_best,
             )
-            rd.append_metrics(_metrics_row(stats, data.joint_names))
+            # The row travels inside the checkpoint: a kill between the two writes below
+            # loses no row (the resume appends it, RunDir.reconcile_metrics).
+            last_row = _metrics_row(stats, data.joint_names)
+            rd.save_checkpoint(
+                _state(model, opt, epoch + 1, 0, best, (0.0, 0), config, last_row),
+                epoch + 1,
+                best=is_best,
+            )
+            rd.append_metrics(last_row)
             if callbacks:
                 callbacks.on_epoch(stats)
             if stop[0]:
@@ -375,6 +427,14 @@ def train(
                     f"interrupted after epoch {epoch + 1}; checkpoint saved, continue with --resume"
                 )
     return _finish(rd, model, data, val_set, config, device, rates)
+
+
+def _kept_checkpoint(rd: RunDir) -> str:
+    """What a stopped run keeps, in words: its last checkpoint, or that it has none."""
+    last = rd.checkpoint_dir / "last.pt"
+    if last.exists():
+        return f"the last checkpoint saved before is kept ({last})"
+    return f"no checkpoint had been saved yet, {rd.path} holds no trained weights"
 
 
 def _nominal_inertia_scale(robot: str, windows: WindowSet, device: torch.device) -> Tensor:
