@@ -18,13 +18,26 @@ from rich.table import Table
 
 from cadelac.collect import CollectConfig, CollectSummary, EnvResult, collect
 from cadelac.io.paths import check_output_file
-from cadelac_cli.common import SET_HELP, check_workers, cli_errors, config_layers, console
+from cadelac_cli.common import (
+    SET_HELP,
+    WORLD_HELP,
+    check_workers,
+    cli_errors,
+    config_layers,
+    console,
+)
 
 
 def build_config(file_values: dict[str, Any], flags: dict[str, Any]) -> CollectConfig:
-    """Defaults < YAML file < command-line flags (flags that were given)."""
+    """Defaults < YAML file < command-line flags (flags that were given; ``world`` is the
+    ``sim.world`` key)."""
     merged = dict(file_values)
+    flags = dict(flags)
+    world = flags.pop("world", None)
     merged.update({k: v for k, v in flags.items() if v is not None})
+    if world is not None:
+        sim = merged.get("sim")
+        merged["sim"] = {**sim, "world": world} if isinstance(sim, dict) else {"world": world}
     return CollectConfig.from_dict(merged)
 
 
@@ -74,6 +87,7 @@ def collect_command(
     set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted collection.")] = False,
     force: Annotated[bool, typer.Option(help="Overwrite an existing dataset.")] = False,
+    world: Annotated[str | None, typer.Option(help=WORLD_HELP)] = None,
 ) -> None:
     """Collect the training dataset (defaults reproduce the paper's 1.01 M samples)."""
     with cli_errors():
@@ -84,6 +98,7 @@ def collect_command(
             "seed": seed,
             "robot": robot,
             "include_unloaded": False if no_unloaded else None,
+            "world": world,
         }
         cfg = build_config(config_layers(config, set_, "collect"), flags)
         check_output_file(out)

@@ -40,6 +40,11 @@ def cli_errors() -> Iterator[None]:
 SET_HELP = "Config key KEY=VALUE (dotted for nested keys, e.g. sim.q_noise_std=0.001); repeatable."
 
 
+WORLD_HELP = (
+    "Simulated world: realistic (the arm's armature, friction, joint and torque limits, sensor "
+    "noise; the default) or ideal (rigid bodies only, the project's first world)."
+)
+
 MAX_WORKERS = 1024
 
 

@@ -15,7 +15,7 @@ from cadelac.config import from_mapping, merge, parse_sets
 from cadelac.deploy import DeployConfig, SafetyConfig, deploy
 from cadelac.deploy.runner import fitting_time_scale
 from cadelac.errors import ConfigError
-from cadelac_cli.common import cli_errors, console, err_console, load_yaml_config
+from cadelac_cli.common import WORLD_HELP, cli_errors, console, err_console, load_yaml_config
 
 
 def _timing_table(summary: dict) -> Table:
@@ -139,6 +139,7 @@ def deploy_command(
     ] = False,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
+    world: Annotated[str | None, typer.Option(help=WORLD_HELP)] = None,
 ) -> None:
     """Run the 1 kHz torque loop with the MPC feed-forward at 50 Hz; log it like an eval.
 
@@ -163,6 +164,7 @@ def deploy_command(
             "time_scale": time_scale,
             "seed": seed,
             "feedforward": feedforward,
+            "world": world,
         }
         over: dict[str, Any] = {k: v for k, v in flags.items() if v is not None}
         if dry_run:

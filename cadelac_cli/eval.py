@@ -17,7 +17,15 @@ from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.evaluate.scenarios import default_mode
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
-from cadelac_cli.common import SET_HELP, check_workers, cli_errors, config_layers, console
+from cadelac.sim.world import SimConfig
+from cadelac_cli.common import (
+    SET_HELP,
+    WORLD_HELP,
+    check_workers,
+    cli_errors,
+    config_layers,
+    console,
+)
 
 
 def results_table(results: dict) -> Table:
@@ -118,6 +126,7 @@ def eval_command(
         typer.Option(help="YAML file (or shipped config name) with an 'mpc:' mapping."),
     ] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
+    world: Annotated[str, typer.Option(help=WORLD_HELP)] = "realistic",
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
@@ -134,6 +143,7 @@ def eval_command(
             run_dir=str(run) if run else None,
             mode=mode,
             scenario_config=ScenarioConfig(envs=envs, trajs=trajs, seed=seed, duration=duration),
+            sim=from_mapping(SimConfig, {"world": world}, "sim"),
             options=options,
         )
         check_eval_seed(cfg)

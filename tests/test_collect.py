@@ -15,7 +15,8 @@ from cadelac.collect import CollectConfig, EnvResult, collect, collect_env
 from cadelac.collect.runner import env_payload, episode_seed
 from cadelac.errors import ConfigError, DatasetError
 from cadelac.io.dataset import dataset_fingerprint, open_dataset
-from cadelac.robot import NominalModel
+from cadelac.robot import NominalModel, get_robot
+from cadelac.sim import SimConfig
 
 ARRAYS = ("t", "q", "qd", "qdd", "qdd_true", "tau", "tau_nom", "tau_res", "q_ref", "qd_ref")
 
@@ -63,16 +64,19 @@ def test_file_validates_and_holds_every_episode(small_dataset: tuple[Path, Colle
         assert 0 in ds.train_envs
 
 
-def test_residual_convention_in_file(
-    small_dataset: tuple[Path, CollectConfig], panda_nominal: NominalModel
-) -> None:
+def test_residual_convention_in_file(small_dataset: tuple[Path, CollectConfig]) -> None:
     """tau_res = tau - tau_nom, tau_nom = RNEA(q, qd, qdd), qdd = forward difference of qd.
 
-    The file stores float32, so the checks allow float32 round-off.
+    The nominal model is the user's: the URDF plus the known rotor inertia in the realistic
+    world (the default). The file stores float32, so the checks allow float32 round-off.
     """
     path, cfg = small_dataset
     dt = cfg.sim.control_dt
+    assert cfg.sim.world == "realistic"
+    panda_nominal = NominalModel.for_world(get_robot(cfg.robot), cfg.sim.world)
+    assert panda_nominal.has_armature
     with open_dataset(path) as ds:
+        assert ds.attrs.world == "realistic"
         for ep in ds.episodes(dtype=np.float64):
             np.testing.assert_allclose(ep.t, np.arange(ep.num_samples) * dt, atol=1e-12)
             np.testing.assert_allclose(ep.tau_res, ep.tau - ep.tau_nom, atol=1e-4)
@@ -82,7 +86,8 @@ def test_residual_convention_in_file(
 
 
 def test_residual_convention_exact_in_memory(panda_nominal: NominalModel) -> None:
-    cfg = small(envs=1, trajs=1)
+    # The ideal world: there the true acceleration is the loaded rigid-body model's exactly.
+    cfg = small(envs=1, trajs=1, sim=SimConfig(world="ideal"))
     res = collect_env(cfg, 1)
     ep = res.episodes[0]
     dt = cfg.sim.control_dt
@@ -111,9 +116,20 @@ def test_payloads_per_environment(small_dataset: tuple[Path, CollectConfig]) -> 
         assert 0.0 <= p.mass <= 4.0 and np.all(np.abs(p.com_array) <= 0.3)
         assert by_env[env].payload_mass == pytest.approx(p.mass)
         np.testing.assert_allclose(by_env[env].payload_com, p.com_array)
-    # Physics: without payload the residual is only the finite-difference convention
-    # (≈0.1 N·m); a payload of several kg leaves N·m-sized residuals.
-    rms = {e: np.sqrt((by_env[e].tau_res ** 2).mean()) for e in by_env}
+    # Physics, realistic world: without payload the residual is the joints' friction (Coulomb
+    # up to 1.14 N·m plus 0.21 N·m·s/rad damping) and the noise of the finite-difference
+    # acceleration through the inertia; a payload of several kg adds to it.
+    rms = {e: np.sqrt((by_env[e].tau_res ** 2).mean(axis=0)) for e in by_env}
+    friction = np.asarray(get_robot(cfg.robot).joint_dynamics.frictionloss)
+    assert np.all(rms[0] > 0.2 * friction) and np.all(rms[0] < 3.0 * friction + 0.5)
+    assert min(rms[1].mean(), rms[2].mean()) > rms[0].mean()  # (0.4 and 0.2 kg here)
+
+
+def test_unloaded_residual_is_only_the_convention_in_the_ideal_world() -> None:
+    # Without payload, friction or noise the residual is only the finite-difference
+    # convention (≈0.1 N·m); a payload of several kg leaves N·m-sized residuals.
+    cfg = small(envs=2, trajs=1, sim=SimConfig(world="ideal"))
+    rms = {e: np.sqrt((collect_env(cfg, e).episodes[0].tau_res ** 2).mean()) for e in (0, 1, 2)}
     assert rms[0] < 0.3
     assert min(rms[1], rms[2]) > 5 * rms[0]
 

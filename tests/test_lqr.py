@@ -19,7 +19,7 @@ from cadelac.collect.episode import MAX_JOINT_SPEED, run_episode
 from cadelac.collect.lqr import ComputedTorqueLQR, LQRConfig, lqr_gain
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, Payload, RobotSpec
-from cadelac.sim import ArmSim
+from cadelac.sim import ArmSim, SimConfig
 from cadelac.trajectories import sample_excitation
 
 DT = 0.02  # [s], the paper's 50 Hz
@@ -82,7 +82,7 @@ def track(
     samples: int,
     config: LQRConfig | None = None,
 ):  # type: ignore[no-untyped-def]
-    sim = ArmSim(spec, nominal=nominal)
+    sim = ArmSim(spec, SimConfig(world="ideal"), nominal=nominal)
     ctrl = ComputedTorqueLQR(nominal, DT, config)
     traj = sample_excitation(spec, np.random.default_rng(seed))
     return run_episode(sim, nominal, ctrl, traj, payload, samples, env_id=0, traj_id=0, seed=seed)

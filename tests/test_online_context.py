@@ -16,7 +16,7 @@ from cadelac.errors import ConfigError
 from cadelac.online.context import ContextEstimator, LowPass, ResidualHistory
 from cadelac.robot import NominalModel, Payload, RobotSpec
 from cadelac.robot.residual import residual_samples
-from cadelac.sim import ArmSim
+from cadelac.sim import ArmSim, SimConfig
 
 DT = 0.02
 
@@ -67,7 +67,7 @@ def sequence(
     panda_spec: RobotSpec, panda_nominal: NominalModel
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A loaded arm under random torques about gravity: q, qd (T + 1, 7) and tau (T, 7)."""
-    sim = ArmSim(panda_spec, nominal=panda_nominal)
+    sim = ArmSim(panda_spec, SimConfig(world="ideal"), nominal=panda_nominal)
     sim.reset(panda_spec.q_home, payload=Payload(2.0, (0.0, 0.1, 0.1)))
     rng = np.random.default_rng(0)
     T = 25

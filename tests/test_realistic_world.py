@@ -158,3 +158,31 @@ def test_bad_joint_dynamics_are_refused(kwargs: dict, message: str) -> None:
 def test_world_setting_is_checked() -> None:
     with pytest.raises(ConfigError, match="world must be one of 'ideal', 'realistic'"):
         SimConfig(world="franka")  # type: ignore[arg-type]
+
+
+def test_sensor_noise_defaults_follow_the_world() -> None:
+    assert SimConfig().world == "realistic"
+    assert (SimConfig().q_noise_std, SimConfig().qd_noise_std) == (1e-4, 5e-3)
+    assert (SimConfig(world="ideal").q_noise_std, SimConfig(world="ideal").qd_noise_std) == (0, 0)
+    assert SimConfig(qd_noise_std=0.0).qd_noise_std == 0.0  # an explicit value wins
+
+
+def test_nominal_for_world(panda_spec: RobotSpec) -> None:
+    assert NominalModel.for_world(panda_spec, "realistic").has_armature
+    assert not NominalModel.for_world(panda_spec, "ideal").has_armature
+
+
+def test_collect_world_flag_is_recorded(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from typer.testing import CliRunner
+
+    from cadelac.io.dataset import validate_dataset
+    from cadelac_cli.main import app
+
+    out = tmp_path / "d.h5"
+    args = ["collect", "--out", str(out), "--envs", "1", "--trajs", "1", "--duration", "0.2"]
+    r = CliRunner().invoke(app, [*args, "--world", "ideal", "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    attrs = validate_dataset(out)
+    assert attrs.world == "ideal" and attrs.config["sim"]["q_noise_std"] == 0.0
+    r = CliRunner().invoke(app, [*args, "--world", "franka", "--force"])
+    assert r.exit_code == 2 and "sim.world must be one of 'ideal', 'realistic'" in r.output

@@ -59,7 +59,7 @@ class SpyPolicy:
 
 @pytest.fixture(scope="module")
 def sim(panda_spec: RobotSpec, panda_nominal: NominalModel) -> ArmSim:
-    return ArmSim(panda_spec, nominal=panda_nominal)
+    return ArmSim(panda_spec, SimConfig(world="ideal"), nominal=panda_nominal)
 
 
 @pytest.fixture(scope="module")
@@ -231,7 +231,7 @@ def swing_runs(
     panda_spec: RobotSpec, panda_nominal: NominalModel
 ) -> tuple[RolloutResult, RolloutResult]:
     (ep,) = make_episodes("swing", panda_spec, ScenarioConfig(duration=2.0))
-    sim = ArmSim(panda_spec, SimConfig(pendulum=True), nominal=panda_nominal)
+    sim = ArmSim(panda_spec, SimConfig(world="ideal", pendulum=True), nominal=panda_nominal)
     lqr = make_policy("lqr", PolicyContext(panda_nominal, DT, 12))
     swinging = rollout(sim, panda_nominal, lqr, ep, RolloutSettings(warmup_steps=0))
     # The same weight clamped at the pivot: the rigid model a payload-aware controller has.
@@ -282,7 +282,7 @@ def test_empty_pendulum_world_rolls_out_like_the_plain_one(
 ) -> None:
     ep = replace(chirp_episode, duration=0.4)
     lqr = make_policy("lqr", PolicyContext(panda_nominal, DT, 12))
-    with_slot = ArmSim(panda_spec, SimConfig(pendulum=True), nominal=panda_nominal)
+    with_slot = ArmSim(panda_spec, SimConfig(world="ideal", pendulum=True), nominal=panda_nominal)
     a = rollout(sim, panda_nominal, lqr, ep, RolloutSettings()).record
     b = rollout(with_slot, panda_nominal, lqr, ep, RolloutSettings()).record
     np.testing.assert_allclose(b.q, a.q, atol=1e-12)

@@ -37,7 +37,7 @@ def mj_inverse_arm(sim: ArmSim, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) 
 
 @pytest.fixture(scope="module")
 def swing_sim(panda_spec: RobotSpec, panda_nominal: NominalModel) -> ArmSim:
-    return ArmSim(panda_spec, SimConfig(pendulum=True), nominal=panda_nominal)
+    return ArmSim(panda_spec, SimConfig(world="ideal", pendulum=True), nominal=panda_nominal)
 
 
 def test_mjcf_without_pendulum_is_unchanged(panda_nominal: NominalModel) -> None:
@@ -46,7 +46,7 @@ def test_mjcf_without_pendulum_is_unchanged(panda_nominal: NominalModel) -> None
     assert build_mjcf(m, ee, pendulum=False) == plain
     assert "pendulum" not in plain
     assert "pendulum_x" in build_mjcf(m, ee, pendulum=True)
-    assert ArmSim(panda_nominal.spec, nominal=panda_nominal).model.nq == 7
+    assert ArmSim(panda_nominal.spec, SimConfig(world="ideal"), nominal=panda_nominal).model.nq == 7
 
 
 def test_massless_pendulum_leaves_the_arm_nominal(
@@ -110,7 +110,9 @@ def test_released_pendulum_rings_at_its_damped_frequency(
     panda_spec: RobotSpec, panda_nominal: NominalModel
 ) -> None:
     p = PendulumPayload(2.0, length=0.15, damping_ratio=0.05)
-    sim = ArmSim(panda_spec, SimConfig(pendulum=True, integrator="RK4"), nominal=panda_nominal)
+    sim = ArmSim(
+        panda_spec, SimConfig(world="ideal", pendulum=True, integrator="RK4"), nominal=panda_nominal
+    )
     sim.reset(panda_spec.q_home, pendulum=p)
     sim.model.dof_armature[:7] = 1e7  # hold the arm still: the pivot is then fixed
     sim.data.qpos[7] = 0.05
@@ -157,7 +159,7 @@ def test_pendulum_refuses_bad_values(kwargs: dict[str, float]) -> None:
 def test_plain_world_refuses_a_massive_pendulum(
     panda_spec: RobotSpec, panda_nominal: NominalModel
 ) -> None:
-    sim = ArmSim(panda_spec, nominal=panda_nominal)
+    sim = ArmSim(panda_spec, SimConfig(world="ideal"), nominal=panda_nominal)
     sim.set_pendulum(None)  # nothing to clear: fine
     sim.set_pendulum(PendulumPayload(0.0))
     with pytest.raises(ConfigError, match="pendulum=True"):

@@ -20,7 +20,7 @@ PAYLOADS = [Payload(1.0, (0.0, 0.0, 0.05)), Payload(4.0, (0.3, -0.3, 0.3))]
 
 @pytest.fixture(scope="module")
 def sim(panda_spec: RobotSpec, panda_nominal: NominalModel) -> ArmSim:
-    return ArmSim(panda_spec, nominal=panda_nominal, seed=0)
+    return ArmSim(panda_spec, SimConfig(world="ideal"), nominal=panda_nominal, seed=0)
 
 
 def mj_inverse(sim: ArmSim, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -96,7 +96,7 @@ def test_step_acceleration_for_every_integrator(
     panda_spec: RobotSpec, panda_nominal: NominalModel, integrator: str
 ) -> None:
     # RK4 used to return the last Runge-Kutta stage's acceleration instead of the start's.
-    sim = ArmSim(panda_spec, SimConfig(integrator=integrator), nominal=panda_nominal)
+    sim = ArmSim(panda_spec, SimConfig(world="ideal", integrator=integrator), nominal=panda_nominal)
     q, qd, _ = random_states(panda_spec, 1, seed=3)[0]
     tau = np.full(7, 0.5)
     sim.reset(q, qd)
@@ -106,7 +106,7 @@ def test_step_acceleration_for_every_integrator(
 def test_zero_order_hold_substeps_and_time(
     panda_spec: RobotSpec, panda_nominal: NominalModel
 ) -> None:
-    cfg = SimConfig(physics_dt=1e-3, control_dt=0.02)
+    cfg = SimConfig(world="ideal", physics_dt=1e-3, control_dt=0.02)
     assert cfg.substeps == 20
     sim = ArmSim(panda_spec, cfg, nominal=panda_nominal)
     ref = ArmSim(panda_spec, cfg, nominal=panda_nominal)
@@ -138,13 +138,13 @@ def test_gravity_compensation_holds_the_arm(sim: ArmSim, panda_nominal: NominalM
 
 
 def test_measurement_noise(panda_spec: RobotSpec, panda_nominal: NominalModel) -> None:
-    exact = ArmSim(panda_spec, nominal=panda_nominal, seed=0)
+    exact = ArmSim(panda_spec, SimConfig(world="ideal"), nominal=panda_nominal, seed=0)
     exact.reset(panda_spec.q_home, np.full(7, 0.1))
     m = exact.measure()
     np.testing.assert_array_equal(m.q, exact.q)
     np.testing.assert_array_equal(m.qd, exact.qd)
 
-    cfg = SimConfig(q_noise_std=0.01, qd_noise_std=0.05)
+    cfg = SimConfig(world="ideal", q_noise_std=0.01, qd_noise_std=0.05)
     noisy = ArmSim(panda_spec, cfg, nominal=panda_nominal, seed=1)
     noisy.reset(panda_spec.q_home, np.full(7, 0.1))
     samples = [noisy.measure() for _ in range(2000)]
@@ -159,7 +159,7 @@ def test_measurement_noise(panda_spec: RobotSpec, panda_nominal: NominalModel) -
 
 
 def test_measurement_noise_is_seeded(panda_spec: RobotSpec, panda_nominal: NominalModel) -> None:
-    cfg = SimConfig(q_noise_std=0.01)
+    cfg = SimConfig(world="ideal", q_noise_std=0.01)
     a, b = (ArmSim(panda_spec, cfg, nominal=panda_nominal, seed=7) for _ in range(2))
     a.reset(panda_spec.q_home)
     b.reset(panda_spec.q_home)
@@ -191,7 +191,7 @@ def test_unmodelled_damping_is_not_in_the_nominal_model(
 ) -> None:
     """Viscous damping adds ``-b qd`` to the true acceleration's torque balance."""
     b = 0.5
-    sim = ArmSim(panda_spec, SimConfig(joint_damping=b), nominal=panda_nominal)
+    sim = ArmSim(panda_spec, SimConfig(world="ideal", joint_damping=b), nominal=panda_nominal)
     q, qd, _ = random_states(panda_spec, 1, seed=4)[0]
     tau = panda_nominal.gravity(q)
     sim.reset(q, qd)

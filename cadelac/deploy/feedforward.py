@@ -72,6 +72,7 @@ class PolicySpec:
         options: policy options.
         factory: ``"module:callable"`` building the policy from a ``PolicyContext`` instead
             of the registry (test doubles, out-of-tree policies).
+        world: the nominal model's world (``"realistic"``: with the arm's rotor inertia).
     """
 
     name: str
@@ -81,6 +82,7 @@ class PolicySpec:
     run_dir: str | None = None
     options: dict[str, Any] = field(default_factory=dict)
     factory: str | None = None
+    world: str = "realistic"
 
 
 def build_policy(spec: PolicySpec) -> Any:
@@ -89,7 +91,7 @@ def build_policy(spec: PolicySpec) -> Any:
     from cadelac.evaluate.policy import PolicyContext, make_policy
     from cadelac.robot import NominalModel, get_robot
 
-    nominal = NominalModel(get_robot(spec.robot))
+    nominal = NominalModel.for_world(get_robot(spec.robot), spec.world)
     ctx = PolicyContext(
         nominal=nominal,
         dt=spec.dt,

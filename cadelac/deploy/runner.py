@@ -50,6 +50,7 @@ from cadelac.evaluate.runner import RESULTS_FILE
 from cadelac.io.dataset import DatasetAttrs, write_log
 from cadelac.robot import NominalModel, get_robot
 from cadelac.robot.payload import NO_PAYLOAD, Payload
+from cadelac.sim.world import SimConfig, World
 
 SUMMARY_FILE = "deploy_summary.json"
 _ROBOT_KEYS = ("robot", "data.robot", "dataset.robot", "model.robot", "extra.robot")
@@ -87,6 +88,9 @@ class DeployConfig:
         feedforward: ``process``, ``thread`` or ``inline`` (default: inline for a
             non-real-time sim, else process).
         realtime: pace the sim backend to wall time.
+        world: ``"realistic"`` (default): the nominal model carries the arm's known rotor
+            inertia, and the sim backend simulates armature, friction, limits and sensor
+            noise (:class:`~cadelac.sim.SimConfig`); ``"ideal"``: neither (the old world).
         payload: ``(mass [kg], (x, y, z) [m])`` attached in the sim backend and recorded in
             the logs, mass in [0, 10] kg, centre of mass within 0.5 m of the flange per axis
             (default: the scenario's payload for sim, none for a real robot unless given).
@@ -109,6 +113,7 @@ class DeployConfig:
     seed: int = bounded(1, ge=0, le=2**32 - 1)
     feedforward: str | None = None
     realtime: bool = True
+    world: World = "realistic"
     payload: tuple[float, tuple[float, float, float]] | None = None
     dry_run: bool = False
     loop: LoopConfig = field(default_factory=LoopConfig)
@@ -508,7 +513,7 @@ def deploy(
     url = parse_robot_url(config.robot)
     arm = resolve_arm(config)
     spec = get_robot(arm)
-    nominal = NominalModel(spec)
+    nominal = NominalModel.for_world(spec, config.world)
     trained = check_run_robot(config, arm)
     limits = SafetyLimits.for_robot(spec, config.loop.safety)
     ref = _reference(config, spec)
@@ -545,7 +550,11 @@ def deploy(
     if robot is None:
         opts: dict[str, Any] = {}
         if url.backend == "sim":
-            opts = {"realtime": config.realtime, "payload": payload}
+            opts = {
+                "realtime": config.realtime,
+                "payload": payload,
+                "sim_config": SimConfig(world=config.world),
+            }
         elif url.backend == "franky":
             opts = {"kp": config.loop.kp, "kd": config.loop.kd}
         robot = make_robot(url, spec, config.loop.safety, **opts)
@@ -577,6 +586,7 @@ def deploy(
         run_dir=config.run_dir,
         options=dict(config.options),
         factory=config.factory,
+        world=config.world,
     )
     ff = make_feedforward(mode, pspec, spec.nq, policy)
     q_start = ref.evaluate(np.zeros(1))[0][0]

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from cadelac import __version__
+from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
 from cadelac.evaluate.policy import PolicyContext, available_policies, make_policy
@@ -60,10 +61,11 @@ class EvalConfig:
     mode: str = "direct"
     scenario_config: ScenarioConfig = field(default_factory=ScenarioConfig)
     sim: SimConfig = field(default_factory=SimConfig)
-    horizon: int = 12
+    horizon: int = bounded(12, ge=1, le=500)
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.controller not in available_policies():
             raise ConfigError(
                 f"unknown controller {self.controller!r}; available: "
@@ -75,8 +77,6 @@ class EvalConfig:
             )
         if self.mode not in ("direct", "robot"):
             raise ConfigError(f"mode must be 'direct' or 'robot', got {self.mode!r}")
-        if self.horizon < 1:
-            raise ConfigError("horizon must be >= 1")
         # Fail before any directory or episode is made (the policy would, much later).
         if self.controller == "cadelac" and not self.run_dir:
             raise ConfigError("the cadelac controller needs --run DIR (a trained run)")

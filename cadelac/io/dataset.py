@@ -205,6 +205,14 @@ class DatasetAttrs:
         """Number of actuated joints, the column count of every ``(T, nq)`` array."""
         return len(self.joint_names)
 
+    @property
+    def world(self) -> str:
+        """The simulated world the data come from (``config.sim.world``): ``"realistic"`` or
+        ``"ideal"``; files written before the world setting existed are ``"ideal"``."""
+        sim = self.config.get("sim")
+        world = sim.get("world") if isinstance(sim, Mapping) else None
+        return world if isinstance(world, str) else "ideal"
+
     def config_json(self) -> str:
         """The config as canonical JSON (sorted keys), as stored in the ``config`` attribute."""
         return json.dumps(self.config, sort_keys=True, allow_nan=False)

@@ -72,6 +72,12 @@ class NominalModel:
         self.data = model.createData()
         self.nq = model.nq
 
+    @classmethod
+    def for_world(cls, spec: RobotSpec, world: str, payload: Payload = NO_PAYLOAD) -> NominalModel:
+        """The model a user has of the arm in ``world``: with the rotor inertia in the
+        ``"realistic"`` world (where the simulated joints carry it), without in ``"ideal"``."""
+        return cls(spec, payload, armature=world == "realistic")
+
     def with_payload(self, payload: Payload) -> NominalModel:
         """The same arm with ``payload`` appended to the last link (the 'oracle' model)."""
         return NominalModel(self.spec, payload, armature=self.has_armature)

@@ -31,6 +31,18 @@ from cadelac.sim.pendulum import (
 INTEGRATORS = ("Euler", "RK4", "implicitfast", "implicit")
 World = Literal["ideal", "realistic"]
 
+SENSOR_NOISE: dict[str, dict[str, float]] = {
+    "ideal": {"q_noise_std": 0.0, "qd_noise_std": 0.0},
+    # A Franka's joint positions come from high-resolution encoders (q: 1e-4 rad is generous);
+    # its velocities are differentiated from them. qd: 5e-3 rad/s makes the 50 Hz forward
+    # difference qdd = (qd_k+1 - qd_k) / dt carry sqrt(2) 5e-3 / 0.02 = 0.35 rad/s² of noise
+    # (variance 0.125 rad²/s⁴), inside the range of the paper's Table III var(qdd),
+    # 0.03-0.65 rad²/s⁴, which that table gives for exactly this estimate.
+    "realistic": {"q_noise_std": 1e-4, "qd_noise_std": 5e-3},
+}
+"""Default white sensor noise per world [rad], [rad/s]; the commanded torque is known
+exactly (no measured torque enters the pipeline, so none is simulated)."""
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -40,8 +52,10 @@ class SimConfig:
         physics_dt: MuJoCo step [s].
         control_dt: zero-order-hold period of :meth:`ArmSim.step` [s]; a multiple of physics_dt.
         integrator: MuJoCo integrator.
-        q_noise_std: white measurement noise on q [rad] (0 = exact).
-        qd_noise_std: white measurement noise on qd [rad/s] (0 = exact).
+        q_noise_std: white measurement noise on q [rad] (0 = exact; default: the world's,
+            :data:`SENSOR_NOISE`).
+        qd_noise_std: white measurement noise on qd [rad/s] (0 = exact; default: the
+            world's).
         joint_damping: unmodelled viscous joint damping [N·m·s/rad].
         joint_frictionloss: unmodelled dry joint friction [N·m].
         pendulum: add the passive pendulum's two hinges below the EE (massless until
@@ -50,22 +64,26 @@ class SimConfig:
             or torque limits), the simulator of the project so far. ``"realistic"``: the
             robot spec's identified joint model (:mod:`cadelac.robot.joints`: armature,
             viscous damping and Coulomb friction per joint), its position limits as MuJoCo
-            limit constraints and its torque limits at the actuators; ``joint_damping`` and
-            ``joint_frictionloss`` then add to the identified values.
+            limit constraints and its torque limits at the actuators, and noisy joint
+            sensors; ``joint_damping`` and ``joint_frictionloss`` then add to the identified
+            values. The default.
     """
 
     physics_dt: float = bounded(1e-3, gt=0.0, le=0.1)
     control_dt: float = bounded(0.02, gt=0.0, le=1.0)
     integrator: str = "Euler"
-    q_noise_std: float = bounded(0.0, ge=0.0, le=1.0)
-    qd_noise_std: float = bounded(0.0, ge=0.0, le=10.0)
+    q_noise_std: float | None = bounded(None, ge=0.0, le=1.0)
+    qd_noise_std: float | None = bounded(None, ge=0.0, le=10.0)
     joint_damping: float = bounded(0.0, ge=0.0, le=1000.0)
     joint_frictionloss: float = bounded(0.0, ge=0.0, le=1000.0)
     pendulum: bool = False
-    world: World = "ideal"
+    world: World = "realistic"
 
     def __post_init__(self) -> None:
         check_fields(self)
+        for name, value in SENSOR_NOISE[self.world].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
@@ -238,10 +256,11 @@ class ArmSim:
     def measure(self) -> Measurement:
         """Joint state as a sensor reports it (with the configured white noise)."""
         q, qd = self.q, self.qd
-        if self.config.q_noise_std > 0:
-            q = q + self.rng.normal(0.0, self.config.q_noise_std, self.nq)
-        if self.config.qd_noise_std > 0:
-            qd = qd + self.rng.normal(0.0, self.config.qd_noise_std, self.nq)
+        sq, sqd = self.config.q_noise_std or 0.0, self.config.qd_noise_std or 0.0
+        if sq > 0:
+            q = q + self.rng.normal(0.0, sq, self.nq)
+        if sqd > 0:
+            qd = qd + self.rng.normal(0.0, sqd, self.nq)
         return Measurement(q, qd)
 
     def ee_position(self) -> np.ndarray:

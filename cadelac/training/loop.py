@@ -289,6 +289,8 @@ def _train(
         # Deploy refuses a run trained for another arm; eval refuses the data's seed.
         "robot": data_attrs.robot,
         "dataset_seed": data_attrs.seed,
+        # The nominal model the residual is relative to (rotor inertia in "realistic").
+        "world": data_attrs.world,
         "train_envs": list(data.train_envs),
         "val_envs": list(data.val_envs),
         "device": str(device),
@@ -297,9 +299,9 @@ def _train(
 
     torch.manual_seed(config.seed)
     model = ContextualDeLaN(mc)
-    inertia_scale = _nominal_inertia_scale(data_attrs.robot, data.train, device)
+    inertia_scale = _nominal_inertia_scale(data_attrs.robot, data_attrs.world, data.train, device)
     self_motion = (
-        _self_motion_table(data_attrs.robot, data.train, device)
+        _self_motion_table(data_attrs.robot, data_attrs.world, data.train, device)
         if config.self_motion_penalty > 0.0
         else None
     )
@@ -437,13 +439,16 @@ def _kept_checkpoint(rd: RunDir) -> str:
     return f"no checkpoint had been saved yet, {rd.path} holds no trained weights"
 
 
-def _nominal_inertia_scale(robot: str, windows: WindowSet, device: torch.device) -> Tensor:
-    """Mean nominal inertia diagonal ``h_i`` [kg·m²] over (up to 256) training configurations."""
+def _nominal_inertia_scale(
+    robot: str, world: str, windows: WindowSet, device: torch.device
+) -> Tensor:
+    """Mean nominal inertia diagonal ``h_i`` [kg·m²] over (up to 256) training configurations
+    (with the rotor inertia where the data's world has it: the inertia the arm really has)."""
     import numpy as np
 
     from cadelac.robot import NominalModel, get_robot
 
-    nominal = NominalModel(get_robot(robot))
+    nominal = NominalModel.for_world(get_robot(robot), world)
     q_all = windows.features[:, : windows.nq].cpu().numpy()
     idx = np.linspace(0, len(q_all) - 1, min(256, len(q_all))).astype(int)
     h = np.mean([np.diag(nominal.mass_matrix(q_all[i].astype(float))) for i in idx], axis=0)
@@ -451,13 +456,13 @@ def _nominal_inertia_scale(robot: str, windows: WindowSet, device: torch.device)
 
 
 def _self_motion_table(
-    robot: str, windows: WindowSet, device: torch.device
+    robot: str, world: str, windows: WindowSet, device: torch.device
 ) -> tuple[Tensor, Tensor]:
     """Per feature row: the self-motion direction n (N, nq) and its nominal inertia h_n (N,)
     (:meth:`~cadelac.robot.NominalModel.self_motion_batch`; ~37 µs per row here)."""
     from cadelac.robot import NominalModel, get_robot
 
-    nominal = NominalModel(get_robot(robot))
+    nominal = NominalModel.for_world(get_robot(robot), world)
     q_all = windows.features[:, : windows.nq].cpu().double().numpy()
     n, h = nominal.self_motion_batch(q_all)
     h = h.clip(min=1e-6)  # (h_n > 0 for a positive definite H; guards the division)

@@ -38,7 +38,10 @@ def _run(
     robot: MockRobot | None = None,
 ) -> tuple[LoopResult, MockRobot]:
     robot = robot or MockRobot(SPEC, config.safety, nominal=NOMINAL)
-    spec = PolicySpec("fake", "panda", factory="cadelac.deploy.fakes:fake", options=options or {})
+    # The mock arm is the rigid-body model (no rotor inertia): so is the policy's nominal.
+    spec = PolicySpec(
+        "fake", "panda", factory="cadelac.deploy.fakes:fake", options=options or {}, world="ideal"
+    )
     ff = make_feedforward(mode, spec, 7)
     ff.start(ref.evaluate(np.zeros(1))[0][0])
     try:

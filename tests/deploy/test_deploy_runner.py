@@ -31,6 +31,8 @@ def _cfg(**kw: object) -> DeployConfig:
         feedforward="inline",
         realtime=False,
         loop=FAST,
+        # The ideal world: there the inverse-dynamics fake's nominal model is exact.
+        world="ideal",
     )
     base.update(kw)
     return DeployConfig(**base)  # type: ignore[arg-type]

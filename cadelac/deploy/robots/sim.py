@@ -58,6 +58,7 @@ class SimRobot(Robot):
             qd_noise_std=base.qd_noise_std,
             joint_damping=base.joint_damping,
             joint_frictionloss=base.joint_frictionloss,
+            world=base.world,
         )
         self.realtime = realtime
         self.gravity_compensated = emulate_gravity_compensation
