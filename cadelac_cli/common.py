@@ -15,6 +15,7 @@ from typing import Any
 import typer
 import yaml
 from rich.console import Console
+from rich.markup import escape
 
 from cadelac.config import load_yaml
 from cadelac.errors import CadelacError, ConfigError
@@ -32,8 +33,10 @@ def cli_errors() -> Iterator[None]:
     except CadelacError as exc:
         err_console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(code=2) from None
-    except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted[/]")
+    except KeyboardInterrupt as exc:
+        # The library says what it kept (e.g. the finished episodes and how to resume).
+        msg = str(exc)
+        err_console.print("[yellow]interrupted[/]" + (f": {escape(msg)}" if msg else ""))
         raise typer.Exit(code=130) from None
 
 

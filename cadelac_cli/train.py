@@ -12,7 +12,7 @@ from rich.table import Table
 from cadelac.io.paths import check_output_dir
 from cadelac.train import TrainResult, train_from_cli
 from cadelac.training import EpochStats
-from cadelac_cli.common import SET_HELP, cli_errors, config_layers, console, err_console
+from cadelac_cli.common import SET_HELP, cli_errors, config_layers, console
 
 
 class RichTrainProgress:
@@ -103,10 +103,6 @@ def train_command(
         bar = RichTrainProgress() if progress else None
         try:
             result = train_from_cli(data, run, preset, epochs, overrides, resume, callbacks=bar)
-        except KeyboardInterrupt as exc:
-            if str(exc):
-                err_console.print(f"[yellow]{exc}[/]")
-            raise
         finally:
             if bar is not None:
                 bar.stop()
