@@ -38,6 +38,7 @@ from cadelac.evaluate.policy import PolicyContext, available_policies, make_poli
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.evaluate.scenarios import ScenarioConfig, available_scenarios, make_episodes
 from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, open_dataset, write_log
+from cadelac.io.rundir import write_error
 from cadelac.procs import (
     WorkerDiedError,
     deferred_interrupts,
@@ -288,6 +289,8 @@ def _write_text_atomic(path: Path, text: str) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as e:
+        raise write_error(path, e) from None
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import os
 import pickle
@@ -102,7 +103,12 @@ def _is_tmp(name: str) -> bool:
 
 @contextlib.contextmanager
 def _atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary sibling of ``path`` to write; on success rename it onto ``path``."""
+    """Yield a temporary sibling of ``path`` to write; on success rename it onto ``path``.
+
+    Raises:
+        RunDirError: the write failed (a full disk, a lost mount): one line naming ``path``;
+            the temporary file is removed and ``path`` keeps its old content.
+    """
     tmp = _tmp_name(path)
     try:
         yield tmp
@@ -110,8 +116,17 @@ def _atomic_path(path: Path) -> Iterator[Path]:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+    except OSError as e:
+        raise write_error(path, e) from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_error(path: Path, e: OSError) -> RunDirError:
+    """One line for a failed write of ``path`` (what the OS said, and what to do)."""
+    why = e.strerror or str(e)
+    code = f" (errno {e.errno})" if e.errno else ""
+    return RunDirError(f"{path}: cannot write: {why}{code}; free some space and run it again")
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -513,13 +528,20 @@ class RunDir:
                 raise RunDirError(
                     f"{self.metrics_path}: columns {unknown} are not in the header {header}"
                 )
-        with open(self.metrics_path, "a", newline="", encoding="utf-8") as fh:
-            writer = csv.DictWriter(fh, fieldnames=header)
-            if new_file:
-                writer.writeheader()
-            writer.writerow(values)
-            fh.flush()
-            os.fsync(fh.fileno())
+        size = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0
+        try:
+            with open(self.metrics_path, "a", newline="", encoding="utf-8") as fh:
+                writer = csv.DictWriter(fh, fieldnames=header)
+                if new_file:
+                    writer.writeheader()
+                writer.writerow(values)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as e:
+            # A failed append may leave half a row: cut the file back to its last whole row.
+            with contextlib.suppress(OSError), open(self.metrics_path, "rb+") as fh:
+                fh.truncate(size)
+            raise write_error(self.metrics_path, e) from None
 
     def _metrics_header(self) -> list[str] | None:
         if not self.metrics_path.is_file() or self.metrics_path.stat().st_size == 0:
@@ -614,8 +636,12 @@ class RunDir:
         )
         import torch
 
+        # Serialised in memory first: torch.save on a full disk fails with an errno-less
+        # RuntimeError from its zip writer; a plain write fails with a clear OSError.
+        buf = io.BytesIO()
+        torch.save(dict(state), buf)
         with _atomic_path(target) as tmp:
-            torch.save(dict(state), tmp)
+            tmp.write_bytes(buf.getbuffer())
         self._point("last.pt", target)
         if best:
             self._point("best.pt", target)
