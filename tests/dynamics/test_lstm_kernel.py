@@ -176,3 +176,20 @@ def test_statistics_of_the_wrong_size_are_refused() -> None:
     lstm = _lstm(4, 3, 1, torch.float32)
     with pytest.raises(ValueError, match="3 statistics for 4 input features"):
         lstm_last_output(lstm, torch.randn(2, 3, 4), torch.zeros(3), torch.ones(3))
+
+
+def test_a_non_cpu_device_takes_nn_lstm(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Training on CUDA runs unchanged: off the CPU the kernel is never built or called and
+    the encoder's own nn.LSTM runs. Checked on torch's ``meta`` device (shapes only), which
+    stands for any non-CPU device here, with the kernel builder made to fail if reached."""
+    import cadelac.dynamics.lstm_kernel as kernel_module
+
+    def no_kernel(*_: object) -> None:
+        raise AssertionError("the fused CPU kernel was reached for a non-CPU tensor")
+
+    monkeypatch.setattr(kernel_module, "kernel_for", no_kernel)
+    model = ContextualDeLaN(ModelConfig()).to("meta")
+    history = torch.empty(2 * encoder_module.FUSED_MIN_BATCH, 15, 21, device="meta")
+    assert lstm_last_output(model.encoder.lstm, history) is None
+    z = model.encode(history)
+    assert z.device.type == "meta" and z.shape == (2 * encoder_module.FUSED_MIN_BATCH, 10)
