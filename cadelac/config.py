@@ -317,6 +317,16 @@ StrictYAMLLoader.add_implicit_resolver(
 )
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line out of a YAML error (its default text spans several, with a snippet)."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        what = exc.problem or exc.context or type(exc).__name__
+        mark = exc.problem_mark or exc.context_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return f"{what}{where}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
 def load_yaml(text: str) -> Any:
     """Parse YAML text safely (no tags that build objects) with :class:`StrictYAMLLoader`."""
     return yaml.load(text, Loader=StrictYAMLLoader)
@@ -327,8 +337,7 @@ def parse_value(raw: str, name: str) -> Any:
     try:
         return load_yaml(raw)
     except yaml.YAMLError as exc:
-        problem = getattr(exc, "problem", None) or "malformed"
-        raise ConfigError(f"{name}: cannot read the value {raw!r} ({problem})") from None
+        raise ConfigError(f"{name}: cannot read the value {raw!r} ({yaml_problem(exc)})") from None
 
 
 def parse_sets(items: Iterable[str], flag: str = "--set") -> dict[str, Any]:

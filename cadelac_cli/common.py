@@ -17,7 +17,7 @@ import yaml
 from rich.console import Console
 from rich.markup import escape
 
-from cadelac.config import load_yaml
+from cadelac.config import load_yaml, yaml_problem
 from cadelac.errors import CadelacError, ConfigError
 
 console = Console()
@@ -98,11 +98,7 @@ def load_yaml_config(path: Path | None, section: str | None = None) -> dict[str,
     try:
         data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
-        # The first line of PyYAML's message (the problem and its position) is the useful one.
-        where = getattr(exc, "problem_mark", None)
-        at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
-        problem = getattr(exc, "problem", None) or "malformed"
-        raise ConfigError(f"config file {path} is not valid YAML: {problem}{at}") from None
+        raise ConfigError(f"config file {path} is not valid YAML: {yaml_problem(exc)}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {path} cannot be read ({exc})") from None
     if data is None:

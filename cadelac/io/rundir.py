@@ -49,6 +49,7 @@ import numpy as np
 import yaml
 
 from cadelac import __version__
+from cadelac.config import yaml_problem
 from cadelac.errors import ConfigError, RunDirError
 
 if TYPE_CHECKING:
@@ -178,16 +179,6 @@ def diff_configs(stored: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]
     return walk(_plain(dict(stored)), _plain(dict(new)), "")
 
 
-def _yaml_problem(exc: yaml.YAMLError) -> str:
-    """One line out of a YAML error (its default text spans several, with a snippet)."""
-    if isinstance(exc, yaml.MarkedYAMLError):
-        what = exc.problem or exc.context or type(exc).__name__
-        mark = exc.problem_mark or exc.context_mark
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        return f"{what}{where}"
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-
-
 def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a run's ``config.yaml`` with ``yaml.safe_load``; it must be a mapping.
 
@@ -207,7 +198,7 @@ def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         loaded = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise RunDirError(f"{p} is not a valid run config: {_yaml_problem(e)}; {fix}") from None
+        raise RunDirError(f"{p} is not a valid run config: {yaml_problem(e)}; {fix}") from None
     if loaded is None:
         return {}
     if not isinstance(loaded, dict):
