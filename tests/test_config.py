@@ -245,5 +245,6 @@ def test_paper_literal_config_is_the_papers_formulation() -> None:
     assert train.epochs == 3000
     mpc = from_mapping(MPCSettings, load_yaml_config(Path("paper-literal"), "eval")["mpc"])
     assert mpc.residual_projection == "none" and mpc.torque_cost == "absolute"
-    # The project's defaults differ on each of these (the deviations the config undoes).
-    assert TrainConfig().model.eps != 0.1 and MPCSettings().residual_projection != "none"
+    # The project's defaults differ on these (the deviations the config undoes).
+    assert TrainConfig().model.eps != 0.1 and MPCSettings().torque_cost != "absolute"
+    assert TrainConfig().inertia_penalty > 0 and TrainConfig().self_motion_penalty > 0

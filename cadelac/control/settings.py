@@ -72,18 +72,17 @@ class MPCSettings:
             inertia only slows the response; overestimating it by more than the true inertia
             makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
             H~ learned from few payloads does for light payloads (measured, issue #5 notes).
-        residual_projection: ``"flange"`` (default) uses the residual as
-            ``P tau~(q, qd, beta P a)`` with ``P(q)`` the orthogonal projector onto
-            ``range(J_flangeᵀ)`` (the torques a wrench at the flange makes): exact for any
-            rigid payload (its torques are such wrenches, ``P ΔH P = ΔH``), and it removes
-            learned inertia in the arm's self-motion mode, where the true inertia can be
-            tiny. ``"none"``: the paper's form. Measured with the quick preset trained on the
-            1.01 M-sample dataset (issue #5 notes): on 600 chirp episodes the position RMSE
-            of joint 1 is 0.48x the nominal MPC's with ``"flange"`` against 0.89x without
-            (the other joints and the end-effector error within a few %, 12/600 diverged
-            either way); on pick-place joint 1 0.14x against 1.70x. It needs a model trained
-            with the self-motion prior (``TrainConfig.self_motion_penalty``, on by default):
-            one trained without it diverged on 3/3 lemniscate episodes with ``"flange"``.
+        residual_projection: ``"none"`` (default): the paper's form, the residual as
+            learned. ``"flange"`` uses it as ``P tau~(q, qd, beta P a)`` with ``P(q)`` the
+            orthogonal projector onto ``range(J_flangeᵀ)`` (the torques a wrench at the
+            flange makes): exact for any rigid payload (``P ΔH P = ΔH``), but it also drops
+            what a residual learned of the joints' friction, which no flange wrench makes.
+            In the ideal world (no friction) it helped joint 1 (600 chirp episodes: 0.48x
+            the nominal MPC's position RMSE against 0.89x); in the realistic world, the
+            default, it hurts it (100 chirp episodes: 0.73x against 0.41x, pick-place 0.55x
+            against 0.17x, the end-effector error and the figure eight unchanged; README,
+            "Realistic-world benchmark"). It needs a model trained with the self-motion
+            prior (``TrainConfig.self_motion_penalty``).
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
             the architecture only and a retrained model starts from the cache in 0.05 s
@@ -113,7 +112,7 @@ class MPCSettings:
     residual_jacobian_stride: int | None = bounded(None, ge=1, le=500)
     residual_weights: ResidualWeights = "parameter"
     residual_inertia_scale: float = bounded(1.0, ge=0.0, le=1.0)
-    residual_projection: ResidualProjection = "flange"
+    residual_projection: ResidualProjection = "none"
     first_iterations: int = bounded(3, ge=1, le=1000)
     qp_mode: str = "speed"
     qp_max_iter: int = bounded(50, ge=1, le=100_000)
