@@ -12,7 +12,6 @@ import dataclasses
 import importlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -48,6 +47,7 @@ from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
 from cadelac.evaluate.runner import RESULTS_FILE
 from cadelac.io.dataset import DatasetAttrs, write_log
+from cadelac.io.paths import check_output_dir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.sim.world import SimConfig, World
@@ -329,31 +329,16 @@ def check_out_dir(out_dir: Path, *, force: bool) -> None:
     Raises:
         RunDirError: a file in the way, existing results without ``force``, not writable.
     """
-    if str(out_dir).strip() == "":
-        raise RunDirError("--out must be a directory path, got an empty one")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise RunDirError(f"--out {out_dir} is a file, not a directory; pass a directory")
+    try:
+        check_output_dir(out_dir)  # kind and writability, as for every command's output
+    except ConfigError as exc:
+        raise RunDirError(f"cannot write the deploy logs: {exc}") from None
     if out_dir.is_dir() and not force:
         held = [n for n in RESULT_FILES if (out_dir / n).exists()]
         if held:
             raise RunDirError(
                 f"{out_dir} already holds {', '.join(held)}; pass --force or another --out"
             )
-    parent = out_dir.absolute()
-    while not parent.exists():
-        if parent.parent == parent:
-            break
-        parent = parent.parent
-    if not parent.is_dir():
-        raise RunDirError(f"cannot create {out_dir}: {parent} is a file, not a directory")
-    try:
-        probe = tempfile.mkdtemp(prefix=".cadelac-probe-", dir=parent)
-        os.rmdir(probe)
-    except OSError as exc:
-        raise RunDirError(
-            f"cannot write the deploy logs to {out_dir}: {parent} is not writable "
-            f"({exc.strerror or exc})"
-        ) from None
 
 
 _MPC_CONTROLLERS = ("nominal", "ekf", "oracle", "cadelac")

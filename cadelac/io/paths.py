@@ -43,7 +43,9 @@ def _check_creatable(path: Path, flag: str) -> None:
         raise ConfigError(f"{flag} {path}: {base} is a file, not a directory")
     why = _probe(base)
     if why is not None:
-        raise ConfigError(f"{flag} {path}: cannot create it in {base} ({why})")
+        raise ConfigError(
+            f"{flag} {path}: cannot create it in {base}, which is not writable ({why})"
+        )
 
 
 def check_output_file(path: str | os.PathLike[str], flag: str = "--out") -> Path:

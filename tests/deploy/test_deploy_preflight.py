@@ -209,7 +209,7 @@ def test_unwritable_out_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     def refuse(*a: Any, **k: Any) -> str:
         raise OSError(30, "Read-only file system")
 
-    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", refuse)  # the probe of io/paths.py
     robot = _mock()
     with pytest.raises(RunDirError, match="Read-only file system"):
         deploy(_cfg(), tmp_path / "o", robot=robot)
