@@ -1,17 +1,21 @@
-"""EKF estimating a constant end-effector force (the paper's Sec. IV-C baseline).
+"""EKF estimating a constant end-effector force or wrench (the paper's Sec. IV-C baseline).
 
-State ``x_a = [q, qd, F_ee]`` (2 nq + 3), observation ``y_a = [q, qd]``, with the model
+State ``x_a = [q, qd, W_ee]`` (2 nq + n_w), observation ``y_a = [q, qd]``, with the model
 
-    H(q) qdd + C(q, qd) qd + g(q) = tau + J_ee(q)ᵀ F_ee,     Ḟ_ee = 0
+    H(q) qdd + C(q, qd) qd + g(q) = tau + J_ee(q)ᵀ W_ee,     Ẇ_ee = 0
 
-``F_ee`` [N] is a force at the EE frame origin, world-aligned (``J_ee`` = linear rows of
-the LOCAL_WORLD_ALIGNED frame Jacobian). The transition over one control period is the
+In the paper's form ``W_ee = F_ee`` [N] is a force at the EE frame origin, world-aligned
+(``J_ee`` = linear rows of the LOCAL_WORLD_ALIGNED frame Jacobian, n_w = 3). With
+``EKFSettings.wrench`` it is the full wrench ``[F_ee, M_ee]`` ([N], [N·m]; all six rows of
+that Jacobian, n_w = 6): an offset payload's weight ``m g`` at ``c`` also exerts the moment
+``c x m g`` about the EE origin, which no force there can represent (and which alone drives
+joint 7). The transition over one control period is the
 MPC's own RK4 interval (same discretisation, 50 Hz) with ``tau_ext = J(q_k)ᵀ F`` held over
 the interval, so its Jacobian comes for free from the interval's sensitivities ``A, B``:
 
-    ∂(q⁺, qd⁺)/∂q  = A_q + B ∂(Jᵀ F)/∂q,   ∂/∂qd = A_qd,   ∂/∂F = B Jᵀ,   ∂F⁺/∂F = I
+    ∂(q⁺, qd⁺)/∂q  = A_q + B ∂(Jᵀ W)/∂q,   ∂/∂qd = A_qd,   ∂/∂W = B Jᵀ,   ∂W⁺/∂W = I
 
-(``∂(Jᵀ F)/∂q`` by central differences of the Jacobian, 14 kinematics calls). The filter
+(``∂(Jᵀ W)/∂q`` by central differences of the Jacobian, 14 kinematics calls). The filter
 arithmetic (gain, covariance update) is filterpy's ``ExtendedKalmanFilter``. Noise
 defaults: Q = diag(1_7, 0.1·1_7, 100·1_3), R = 0.01·1_14 (paper, Appendix B).
 """
@@ -35,8 +39,9 @@ IntervalFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]
 
 class ForceEstimate(NamedTuple):
     force: np.ndarray  # F_ee (3,) [N], world-aligned, at the EE origin
-    tau_ext: np.ndarray  # J_ee(q)ᵀ F_ee (nq,) [N·m]
-    covariance: np.ndarray  # (3, 3) [N²] posterior covariance of F_ee
+    tau_ext: np.ndarray  # J_ee(q)ᵀ W_ee (nq,) [N·m]
+    covariance: np.ndarray  # (n_w, n_w) posterior covariance of W_ee [N², N·m·N, (N·m)²]
+    moment: np.ndarray  # M_ee (3,) [N·m], world-aligned; zeros without ``wrench``
 
 
 class ExternalForceEKF:
@@ -55,27 +60,31 @@ class ExternalForceEKF:
         self.layout = layout
         self.settings = s = settings or EKFSettings()
         self.nq = nq = nominal.nq
-        self.n = 2 * nq + 3
+        self.nw = 6 if s.wrench else 3
+        self.n = 2 * nq + self.nw
         self.fd_step = fd_step
         self.kf = ExtendedKalmanFilter(dim_x=self.n, dim_z=2 * nq)
-        self.kf.Q = np.diag(
-            np.r_[np.full(nq, s.q_position), np.full(nq, s.q_velocity), [s.q_force] * 3]
-        )
+        wrench_q = [s.q_force] * 3 + ([s.q_torque] * 3 if s.wrench else [])
+        self.kf.Q = np.diag(np.r_[np.full(nq, s.q_position), np.full(nq, s.q_velocity), wrench_q])
         self.kf.R = s.r_measurement * np.eye(2 * nq)
-        self._H = np.hstack([np.eye(2 * nq), np.zeros((2 * nq, 3))])
+        self._H = np.hstack([np.eye(2 * nq), np.zeros((2 * nq, self.nw))])
         self._initialised = False
 
     def reset(self, q: np.ndarray, qd: np.ndarray, force: np.ndarray | None = None) -> None:
-        """Start from the measurement with ``F = force`` (default 0) and the prior covariance."""
+        """Start from the measurement with ``W = force`` (default 0; n_w entries) and the prior
+        covariance."""
         s = self.settings
-        f0 = np.zeros(3) if force is None else np.asarray(force, dtype=float).reshape(3)
+        nw = self.nw
+        f0 = np.zeros(nw) if force is None else np.asarray(force, dtype=float).reshape(nw)
         self.kf.x = np.r_[q, qd, f0].astype(float)
-        self.kf.P = np.diag(np.r_[np.full(2 * self.nq, s.p0_state), [s.p0_force] * 3])
+        p0_wrench = [s.p0_force] * 3 + ([s.p0_torque] * 3 if s.wrench else [])
+        self.kf.P = np.diag(np.r_[np.full(2 * self.nq, s.p0_state), p0_wrench])
         self._initialised = True
 
     def jacobian_ee(self, q: np.ndarray) -> np.ndarray:
-        """Linear rows of the EE Jacobian (3, nq) [m/rad], world-aligned."""
-        return self.nominal.ee_jacobian(q)[:3]
+        """Rows of the world-aligned EE Jacobian the wrench acts through, (n_w, nq): the linear
+        ones [m/rad], then with ``wrench`` the angular ones [1/rad]."""
+        return self.nominal.ee_jacobian(q)[: self.nw]
 
     def transition(self, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``x_a⁺ = f(x_a, tau)`` and ``∂f/∂x_a`` (n, n) over one control interval."""
@@ -100,7 +109,7 @@ class ExternalForceEKF:
         Fx[: 2 * nq, :nq] = A[:, nq:] + B @ dtau_dq
         Fx[: 2 * nq, nq : 2 * nq] = A[:, :nq]
         Fx[: 2 * nq, 2 * nq :] = B @ J.T
-        Fx[2 * nq :, 2 * nq :] = np.eye(3)
+        Fx[2 * nq :, 2 * nq :] = np.eye(self.nw)
         return np.r_[xn, F], Fx
 
     def update(
@@ -128,7 +137,10 @@ class ExternalForceEKF:
                 self.kf.x[: 2 * self.nq] = z
         H = self._H
         self.kf.update(z, lambda _x: H, lambda x: H @ x)
-        F = self.kf.x[2 * self.nq :].copy()
+        W = self.kf.x[2 * self.nq :].copy()
         return ForceEstimate(
-            F, self.jacobian_ee(q).T @ F, self.kf.P[2 * self.nq :, 2 * self.nq :].copy()
+            W[:3].copy(),
+            self.jacobian_ee(q).T @ W,
+            self.kf.P[2 * self.nq :, 2 * self.nq :].copy(),
+            W[3:].copy() if self.nw == 6 else np.zeros(3),
         )

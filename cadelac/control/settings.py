@@ -174,13 +174,18 @@ class MPCSettings:
 
 @dataclass(frozen=True)
 class EKFSettings:
-    """Settings of the external-force EKF (state [q, qd, F_ee], observation [q, qd]).
+    """Settings of the external-force EKF (state [q, qd, F_ee] or [q, qd, F_ee, M_ee],
+    observation [q, qd]). The defaults are the paper's (Appendix B): a force only.
 
     Attributes:
         q_position, q_velocity, q_force: diagonal process noise per step for q [rad²],
             qd [(rad/s)²], F [N²].
         r_measurement: measurement noise of q and qd.
         p0_state, p0_force: initial covariance of (q, qd) and of F.
+        wrench: also estimate a moment ``M_ee`` [N·m] at the EE origin (a full wrench), which
+            an offset payload's weight exerts and a force alone cannot represent.
+        q_torque, p0_torque: process noise per step and initial covariance of ``M_ee``
+            [(N·m)²] (used with ``wrench``).
     """
 
     q_position: float = bounded(1.0, gt=0.0, le=1e12)
@@ -189,6 +194,9 @@ class EKFSettings:
     r_measurement: float = bounded(0.01, gt=0.0, le=1e12)
     p0_state: float = bounded(0.01, gt=0.0, le=1e12)
     p0_force: float = bounded(100.0, gt=0.0, le=1e12)
+    wrench: bool = False
+    q_torque: float = bounded(10.0, gt=0.0, le=1e12)
+    p0_torque: float = bounded(10.0, gt=0.0, le=1e12)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -201,5 +209,7 @@ class EKFSettings:
                 self.r_measurement,
                 self.p0_state,
                 self.p0_force,
+                self.q_torque,
+                self.p0_torque,
             ),
         )
