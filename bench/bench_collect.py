@@ -30,7 +30,7 @@ from rich.table import Table
 
 from cadelac.collect import CollectConfig, EnvResult, collect, collect_env
 from cadelac.collect.runner import default_workers
-from cadelac.io.dataset import open_dataset
+from cadelac.io import open_dataset
 
 FULL_SAMPLES = 1_010_000  # the paper's dataset: (100 + 1) envs x 20 trajs x 500 samples
 GOAL_S = 300.0  # full dataset within 5 minutes on 2 cores

@@ -38,7 +38,7 @@ from rich.table import Table
 from cadelac.dynamics.model import ContextualDeLaN
 from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.evaluate.inertia import TINY_DELTA_H, InertiaReport, measure_inertia
-from cadelac.io.dataset import dataset_fingerprint
+from cadelac.io import dataset_fingerprint
 from cadelac.io.rundir import RunDir
 
 GOAL = 0.70

@@ -48,7 +48,7 @@ def _residual_and_z(run: Path | None, data: Path | None) -> tuple[Any, np.ndarra
         z = np.random.default_rng(0).normal(size=ModelConfig().nz)
         return export_residual(ContextualDeLaN(ModelConfig())), z, "untrained"
     from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
-    from cadelac.io.dataset import open_dataset
+    from cadelac.io import open_dataset
 
     model = load_model(run)
     enc = ContextEncoderRuntime(model)

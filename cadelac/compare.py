@@ -17,7 +17,6 @@ import contextlib
 import csv
 import json
 import math
-import os
 import re
 import shutil
 import tempfile
@@ -32,6 +31,7 @@ import numpy as np
 
 from cadelac.errors import CadelacError
 from cadelac.evaluate.runner import RESULTS_FILE
+from cadelac.io.atomic import commit
 
 RESULTS_FORMAT = "cadelac-eval-results"
 """Value of the ``format`` key of ``eval_results.json``."""
@@ -278,7 +278,7 @@ def load_results(dirs: list[Path]) -> list[dict[str, Any]]:
 
 def _check_logs(results: list[dict[str, Any]]) -> None:
     """The ``episodes.h5`` the figures read must be eval logs with :data:`LOG_ARRAYS`."""
-    from cadelac.io.dataset import open_dataset
+    from cadelac.io import open_dataset
 
     for r in results:
         log = Path(r["_dir"]) / "episodes.h5"
@@ -440,7 +440,7 @@ def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cadelac.io.dataset import open_dataset
+    from cadelac.io import open_dataset
 
     figs: list[Path] = []
     by_scn: dict[str, list[dict[str, Any]]] = defaultdict(list)
@@ -548,8 +548,9 @@ def compare(
             figs = make_figures(results, stage) if figures else []
             write_csv(tables, stage)
             write_markdown(tables, stage / "report.md", [str(f) for f in figs])
+            # Published only once every output rendered; each rename is durable.
             for p in sorted(stage.iterdir()):
-                os.replace(p, out_dir / p.name)
+                commit(p, out_dir / p.name)
         except BaseException:
             shutil.rmtree(stage, ignore_errors=True)
             if created:

@@ -25,7 +25,7 @@ from cadelac.evaluate.inertia import (
     payload_delta_h,
     sample_val_states,
 )
-from cadelac.io.dataset import open_dataset
+from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.train import train_from_cli
 

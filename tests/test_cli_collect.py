@@ -10,7 +10,7 @@ import h5py
 import pytest
 from typer.testing import CliRunner
 
-from cadelac.io.dataset import open_dataset
+from cadelac.io import open_dataset
 from cadelac_cli.main import app
 
 runner = CliRunner()

@@ -14,7 +14,7 @@ import cadelac.collect.runner as runner
 from cadelac.collect import CollectConfig, EnvResult, collect, collect_env
 from cadelac.collect.runner import env_payload, episode_seed
 from cadelac.errors import ConfigError, DatasetError
-from cadelac.io.dataset import dataset_fingerprint, open_dataset
+from cadelac.io import dataset_fingerprint, open_dataset
 from cadelac.robot import NominalModel, get_robot
 from cadelac.sim import SimConfig
 

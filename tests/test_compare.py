@@ -371,7 +371,7 @@ def test_results_that_cannot_share_a_table_are_refused(tmp_path: Path) -> None:
 
 
 def test_a_log_without_the_figure_arrays_is_refused_before_writing(tmp_path: Path) -> None:
-    from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, write_log
+    from cadelac.io import DatasetAttrs, EpisodeRecord, write_log
 
     d = tmp_path / "ev"
     write_result(d, "text", VALID_TEXT)

@@ -13,7 +13,7 @@ import cadelac.demo as demo
 from cadelac.demo import DemoReport, run_demo
 from cadelac.evaluate import ScenarioConfig
 from cadelac.evaluate.scenarios import default_mode
-from cadelac.io.dataset import open_dataset
+from cadelac.io import open_dataset
 from cadelac_cli.main import app
 
 

@@ -22,7 +22,7 @@ from fault_support import (
 )
 
 from cadelac.collect import CollectConfig, collect
-from cadelac.io.dataset import dataset_fingerprint, open_dataset
+from cadelac.io import dataset_fingerprint, open_dataset
 
 # 6 environments of 2 one-second trajectories on 2 workers: the first shard lands well
 # before the last environment is done.

@@ -27,7 +27,7 @@ from typer.testing import CliRunner
 
 from cadelac.dynamics import load_model
 from cadelac.errors import ConfigError, RunDirError
-from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
+from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
 from cadelac.io.rundir import is_untrained
 from cadelac.robot import NominalModel, Payload
 from cadelac.train import train_from_cli

@@ -175,7 +175,7 @@ def test_nominal_for_world(panda_spec: RobotSpec) -> None:
 def test_collect_world_flag_is_recorded(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from typer.testing import CliRunner
 
-    from cadelac.io.dataset import validate_dataset
+    from cadelac.io import validate_dataset
     from cadelac_cli.main import app
 
     out = tmp_path / "d.h5"

@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual, load_model
 from cadelac.errors import ConfigError, DatasetError, RunDirError
-from cadelac.io.dataset import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
+from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
 from cadelac.robot import NominalModel, Payload
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cadelac.collect.lqr import ComputedTorqueLQR
-from cadelac.io.dataset import EpisodeRecord
+from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
 from cadelac.robot.residual import residual_samples

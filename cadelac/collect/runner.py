@@ -22,7 +22,7 @@ from cadelac.collect.config import CollectConfig
 from cadelac.collect.episode import run_episode
 from cadelac.collect.lqr import ComputedTorqueLQR
 from cadelac.errors import ConfigError, DatasetError
-from cadelac.io.dataset import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
+from cadelac.io import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
 from cadelac.procs import (
     WorkerDiedError,
     deferred_interrupts,

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from cadelac.deploy.loop import PHASES, TRACK, LoopResult
-from cadelac.io.dataset import EpisodeRecord
+from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
 from cadelac.robot.residual import residual_samples

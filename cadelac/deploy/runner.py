@@ -46,7 +46,7 @@ from cadelac.deploy.safety import SafetyLimits, StateGuard
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
 from cadelac.evaluate.runner import RESULTS_FILE
-from cadelac.io.dataset import DatasetAttrs, write_log
+from cadelac.io import DatasetAttrs, write_log
 from cadelac.io.paths import check_output_dir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.robot.payload import NO_PAYLOAD, Payload
@@ -235,7 +235,7 @@ def trained_robot(run_dir: Path) -> str | None:
         for key in ("data", "dataset", "data_path", "extra.dataset", "extra.data"):
             v = _lookup(src, key)
             if isinstance(v, str) and v.endswith(".h5") and Path(v).is_file():
-                from cadelac.io.dataset import open_dataset
+                from cadelac.io import open_dataset
 
                 with open_dataset(v) as ds:
                     return ds.attrs.robot

@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 
 from cadelac.errors import DatasetError
-from cadelac.io.dataset import open_dataset, validate_dataset
+from cadelac.io import open_dataset, validate_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
 
 TINY_DELTA_H = 1e-3

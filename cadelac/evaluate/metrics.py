@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from cadelac.io.dataset import EpisodeRecord
+from cadelac.io import EpisodeRecord
 
 
 def _rmse(err: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from cadelac.config import bounded, check_fields
 from cadelac.evaluate.policy import Policy
 from cadelac.evaluate.scenarios import EpisodeSpec
 from cadelac.hardware_law import PAPER_KD, PAPER_KP, hardware_torque
-from cadelac.io.dataset import EpisodeRecord
+from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.residual import residual_samples
 from cadelac.sim.pendulum import rigid_equivalent

@@ -37,7 +37,7 @@ from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
 from cadelac.evaluate.policy import PolicyContext, available_policies, make_policy
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.evaluate.scenarios import ScenarioConfig, available_scenarios, make_episodes
-from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, open_dataset, write_log
+from cadelac.io import DatasetAttrs, EpisodeRecord, open_dataset, write_log
 from cadelac.io.rundir import write_error
 from cadelac.procs import (
     WorkerDiedError,

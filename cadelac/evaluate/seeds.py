@@ -40,7 +40,7 @@ def dataset_seed_of_run(run_dir: Path) -> int | None:
     for rec in records:
         data = rec.get("dataset") if isinstance(rec, dict) else None
         if isinstance(data, str) and Path(data).is_file():
-            from cadelac.io.dataset import validate_dataset
+            from cadelac.io import validate_dataset
 
             return validate_dataset(data).seed
     return None

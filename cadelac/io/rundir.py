@@ -34,11 +34,10 @@ import json
 import os
 import pickle
 import platform
-import re
 import shutil
 import sys
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
@@ -51,6 +50,8 @@ import yaml
 from cadelac import __version__
 from cadelac.config import yaml_problem
 from cadelac.errors import ConfigError, RunDirError
+from cadelac.io.atomic import atomic_path, fsync_dir, is_tmp, tmp_sibling, write_text_atomic
+from cadelac.io.atomic import write_error as atomic_write_error
 
 if TYPE_CHECKING:
     import torch  # imported lazily below: `collect` and `eval` should not pay torch's import
@@ -78,61 +79,26 @@ _VERSIONED_PACKAGES: tuple[str, ...] = (
 
 
 # --------------------------------------------------------------------------- atomic files
-
-
-def _fsync_dir(path: Path) -> None:
-    # Makes a rename durable; not every platform can open a directory.
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def _tmp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-_TMP_RE = re.compile(r"^\..+\.tmp-\d+$")
+# Files of a run are written through cadelac.io.atomic with hidden temporary names
+# (``.<name>.tmp-<pid>``), so that a listing of a run shows finished files only.
 
 
 def _is_tmp(name: str) -> bool:
-    """A temporary file of :func:`_tmp_name` (left behind only by a killed writer)."""
-    return bool(_TMP_RE.match(name))
+    """A temporary file of a run directory (left behind only by a killed writer)."""
+    return is_tmp(name, hidden=True)
 
 
-@contextlib.contextmanager
-def _atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary sibling of ``path`` to write; on success rename it onto ``path``.
-
-    Raises:
-        RunDirError: the write failed (a full disk, a lost mount): one line naming ``path``;
-            the temporary file is removed and ``path`` keeps its old content.
-    """
-    tmp = _tmp_name(path)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    except OSError as e:
-        raise write_error(path, e) from None
-    finally:
-        tmp.unlink(missing_ok=True)
+def _atomic_path(path: Path) -> contextlib.AbstractContextManager[Path]:
+    return atomic_path(path, hidden=True, error=RunDirError)
 
 
 def write_error(path: Path, e: OSError) -> RunDirError:
     """One line for a failed write of ``path`` (what the OS said, and what to do)."""
-    why = e.strerror or str(e)
-    code = f" (errno {e.errno})" if e.errno else ""
-    return RunDirError(f"{path}: cannot write: {why}{code}; free some space and run it again")
+    return atomic_write_error(path, e, error=RunDirError)
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    with _atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    write_text_atomic(path, text, hidden=True, error=RunDirError)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -642,15 +608,15 @@ class RunDir:
     def _point(self, alias: str, target: Path) -> None:
         """Atomically make ``checkpoints/<alias>`` refer to ``target``."""
         link = self.checkpoint_dir / alias
-        tmp = _tmp_name(link)
+        tmp = tmp_sibling(link, hidden=True)
         tmp.unlink(missing_ok=True)
         try:
             os.symlink(target.name, tmp)  # relative: the run dir stays movable
         except (OSError, NotImplementedError):
             # No symlinks here (some Windows and network file systems): copy instead.
             shutil.copyfile(target, tmp)
-        os.replace(tmp, link)
-        _fsync_dir(self.checkpoint_dir)
+        os.replace(tmp, link)  # a link has no content to fsync: only the rename
+        fsync_dir(self.checkpoint_dir)
 
     def _best_target(self) -> Path | None:
         link = self.checkpoint_dir / "best.pt"

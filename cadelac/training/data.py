@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from cadelac.errors import DatasetError
-from cadelac.io.dataset import SCHEMA_VERSION, open_dataset
+from cadelac.io import SCHEMA_VERSION, open_dataset
 
 FIELDS = ("q", "qd", "qdd", "tau_res")
 
@@ -128,7 +128,7 @@ def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) ->
     """Read the train/val windows of a collected dataset and check it fits the model.
 
     Every array is checked for NaN/inf and ``t`` for increasing time stamps within each
-    episode first (:meth:`~cadelac.io.dataset.Dataset.check_values`, one blockwise pass over
+    episode first (:meth:`~cadelac.io.reader.Dataset.check_values`, one blockwise pass over
     the file): one bad sample would otherwise turn the normalisation statistics, the
     self-motion table (an SVD of the Jacobian) and every loss into NaN.
 

@@ -43,7 +43,8 @@ from torch import Tensor
 from cadelac.dynamics.model import ContextualDeLaN
 from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.errors import CadelacError, ConfigError, RunDirError
-from cadelac.io.dataset import dataset_fingerprint, validate_dataset
+from cadelac.io import dataset_fingerprint, validate_dataset
+from cadelac.io.atomic import atomic_path
 from cadelac.io.rundir import RunDir, diff_configs, is_untrained
 from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
@@ -542,7 +543,8 @@ def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path, hidden=True, error=RunDirError) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
+    finally:
+        plt.close(fig)

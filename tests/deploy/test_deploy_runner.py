@@ -12,7 +12,7 @@ from cadelac.deploy import DeployAborted, DeployConfig, LoopConfig, deploy
 from cadelac.deploy.robots import is_loopback, parse_robot_url
 from cadelac.deploy.robots.mock import MockRobot
 from cadelac.errors import ConfigError, RunDirError
-from cadelac.io.dataset import open_dataset, validate_dataset
+from cadelac.io import open_dataset, validate_dataset
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 

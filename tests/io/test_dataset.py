@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cadelac.errors import ConfigError, DatasetError
-from cadelac.io.dataset import (
+from cadelac.io import (
     REQUIRED_ARRAYS,
     SCHEMA_VERSION,
     DatasetAttrs,

@@ -17,6 +17,7 @@ import errno
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -28,9 +29,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import cadelac.io.dataset as dataset_mod
+import cadelac.io.hdf5 as hdf5_mod
+import cadelac.io.validation as validation_mod
 from cadelac.errors import DatasetError
-from cadelac.io.dataset import (
+from cadelac.io import (
     REQUIRED_ARRAYS,
     DatasetAttrs,
     DatasetBuilder,
@@ -96,7 +98,7 @@ def poke(path: Path, key: str, row: int, col: int | None, value: float) -> None:
 
 # Block sizes of the pass: one row per block (every episode start and every carried t sits
 # on a block boundary), a few rows, and the default.
-BLOCKS = [1, 40, dataset_mod._CHECK_BLOCK_BYTES]
+BLOCKS = [1, 40, validation_mod._CHECK_BLOCK_BYTES]
 
 UP = "does not increase"
 BAD_VALUES = [
@@ -114,7 +116,7 @@ BAD_VALUES = [
 
 @pytest.mark.parametrize("block", BLOCKS)
 def test_clean_dataset_passes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block: int) -> None:
-    monkeypatch.setattr(dataset_mod, "_CHECK_BLOCK_BYTES", block)
+    monkeypatch.setattr(validation_mod, "_CHECK_BLOCK_BYTES", block)
     path = build(tmp_path / "d.h5")
     with open_dataset(path) as ds:
         ds.check_values()  # t restarts at 0 in every episode: not a decrease
@@ -137,7 +139,7 @@ def test_bad_values_are_refused_by_array_and_episode(
     # Imported here: the tmpfs tests' child process imports this module and needs no torch.
     from cadelac.training.data import load_training_data
 
-    monkeypatch.setattr(dataset_mod, "_CHECK_BLOCK_BYTES", block)
+    monkeypatch.setattr(validation_mod, "_CHECK_BLOCK_BYTES", block)
     path = build(tmp_path / "d.h5")
     poke(path, key, row, col, value)
     validate_dataset(path)  # structure is fine: only the values are wrong
@@ -228,7 +230,7 @@ class FullDisk:
         self.pattern, self.after = re.compile(pattern), after
         self.hits: list[str] = []
         left: dict[int, int] = {}  # fd -> bytes the disk still takes
-        real_sink, real_pwrite = dataset_mod._NoFailFile, os.pwrite
+        real_sink, real_pwrite = hdf5_mod.NoFailFile, os.pwrite
         outer = self
 
         class Sink(real_sink):  # type: ignore[misc, valid-type]
@@ -251,7 +253,7 @@ class FullDisk:
                 return real_pwrite(fd, memoryview(data).cast("B")[:k], offset)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-        monkeypatch.setattr(dataset_mod, "_NoFailFile", Sink)
+        monkeypatch.setattr(hdf5_mod, "NoFailFile", Sink)
         monkeypatch.setattr(os, "pwrite", pwrite)
 
 
@@ -322,8 +324,8 @@ def test_finalize_refuses_up_front_when_the_merge_cannot_fit(
 ) -> None:
     b = DatasetBuilder(tmp_path / "d.h5", attrs())
     b.write_env(0, [episode(0, 0, 5)])
-    usage = dataset_mod.shutil.disk_usage(tmp_path)
-    monkeypatch.setattr(dataset_mod.shutil, "disk_usage", lambda p: usage._replace(free=1000))
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=1000))
     with pytest.raises(
         DatasetError,
         match=r"d\.h5: cannot write: No space left on device \(the merged file needs about "
@@ -406,7 +408,7 @@ CHILD = textwrap.dedent(
     sys.path.insert(0, sys.argv[2])
     import test_dataset_validation as h
     from cadelac.errors import DatasetError
-    from cadelac.io.dataset import DatasetBuilder, write_log, validate_dataset
+    from cadelac.io import DatasetBuilder, write_log, validate_dataset
 
     root, step = Path(sys.argv[1]), sys.argv[3]
     out = {}
