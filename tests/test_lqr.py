@@ -15,7 +15,8 @@ import itertools
 import numpy as np
 import pytest
 
-from cadelac.collect.episode import MAX_JOINT_SPEED, run_episode
+from cadelac.closed_loop import COLLECT_DIVERGENCE
+from cadelac.collect.episode import run_episode
 from cadelac.collect.lqr import ComputedTorqueLQR, LQRConfig, lqr_gain
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, Payload, RobotSpec
@@ -117,7 +118,7 @@ def test_bounded_with_extreme_payloads(
     assert not out.diverged
     for name in ("q", "qd", "tau", "qdd_true"):
         assert np.all(np.isfinite(rec.array(name)))
-    assert np.abs(rec.qd).max() < MAX_JOINT_SPEED
+    assert np.abs(rec.qd).max() < COLLECT_DIVERGENCE.max_speed
     assert np.all(np.abs(rec.tau) <= panda_spec.tau_limit)
     # A light load is still tracked (0.5 kg at 5 cm: measured max error 0.1 rad, on the wrist).
     if payload.mass < 1.0:

@@ -14,16 +14,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cadelac.closed_loop import COLLECT_DIVERGENCE, ZeroOrderHold, measured_record, run_closed_loop
 from cadelac.collect.lqr import ComputedTorqueLQR
 from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
-from cadelac.robot.residual import residual_samples
-from cadelac.sim.world import ArmSim
+from cadelac.sim.world import ArmSim, Measurement
 from cadelac.trajectories.excitation import FourierTrajectory
-
-# Bounds beyond which an episode counts as diverged (state outside anything physical).
-MAX_JOINT_SPEED = 20.0  # [rad/s]
 
 
 class EpisodeOutcome(NamedTuple):
@@ -44,60 +41,51 @@ def run_episode(
     traj_id: int,
     seed: int,
 ) -> EpisodeOutcome:
-    """Simulate ``samples`` control steps tracking ``trajectory`` with ``payload`` attached."""
+    """Simulate ``samples`` control steps tracking ``trajectory`` with ``payload`` attached.
+
+    The episode diverges on :data:`~cadelac.closed_loop.COLLECT_DIVERGENCE`; a diverged
+    episode is dropped upstream, and its record is padded to ``samples`` (the last state
+    held, zero velocity and torque) only so that it validates.
+    """
     dt = sim.config.control_dt
-    nq = sim.nq
     t = np.arange(samples + 1) * dt
     q_ref, qd_ref, qdd_ref = trajectory.evaluate(t)
     sim.reset(q_ref[0], qd_ref[0], payload)
 
-    q = np.empty((samples + 1, nq))
-    qd = np.empty((samples + 1, nq))
-    tau = np.empty((samples, nq))
-    qdd_true = np.empty((samples, nq))
     limit = controller.tau_limit
     saturated = 0
-    diverged = False
-    for k in range(samples + 1):
-        meas = sim.measure()
-        q[k], qd[k] = meas.q, meas.qd
-        if k == samples:
-            break
+
+    def control(k: int, meas: Measurement, tau_prev: np.ndarray | None) -> np.ndarray:
+        nonlocal saturated
         u = controller(meas.q, meas.qd, q_ref[k], qd_ref[k], qdd_ref[k])
         saturated += bool((np.abs(u) >= limit).any())
-        tau[k] = u
-        qdd_true[k] = sim.step(u)
-        # `not speed <= max` is also true for NaN; qpos is checked separately.
-        speed = np.abs(sim.data.qvel).max()
-        if not speed <= MAX_JOINT_SPEED or not np.isfinite(sim.data.qpos).all():
-            diverged = True
-            # Keep the arrays finite so the record validates; the episode is dropped upstream.
-            q[k + 1 :], qd[k + 1 :] = q[k], 0.0
-            tau[k + 1 :], qdd_true[k + 1 :] = 0.0, 0.0
-            break
+        return u
 
-    res = residual_samples(nominal, q, qd, tau, dt)
-    qs, qds = q[:-1], qd[:-1]
-    record = EpisodeRecord(
+    trace = run_closed_loop(sim, samples, control, ZeroOrderHold(sim), COLLECT_DIVERGENCE)
+    q, qd, tau, qdd_true = trace.q, trace.qd, trace.tau, trace.qdd_true
+    if trace.diverged:
+        n = trace.periods  # q[n] was not measured
+        q[n:], qd[n:] = q[n - 1], 0.0
+        tau[n:], qdd_true[n:] = 0.0, 0.0
+
+    record = measured_record(
+        nominal,
         env_id=env_id,
         traj_id=traj_id,
-        payload_mass=payload.mass,
-        payload_com=payload.com_array,
+        payload=payload,
         seed=seed,
         q0=trajectory.q0,
         t=t[:-1],
-        q=qs,
-        qd=qds,
-        qdd=res.qdd,
-        qdd_true=qdd_true,
+        q=q,
+        qd=qd,
         tau=tau,
-        tau_nom=res.tau_nom,
-        tau_res=res.tau_res,
+        dt=dt,
         q_ref=q_ref[:-1],
         qd_ref=qd_ref[:-1],
         qdd_ref=qdd_ref[:-1],
+        qdd_true=qdd_true,
         coeff_a=trajectory.a,
         coeff_b=trajectory.b,
-        extra_attrs={"diverged": diverged, "saturated_fraction": saturated / samples},
+        extra_attrs={"diverged": trace.diverged, "saturated_fraction": saturated / samples},
     )
-    return EpisodeOutcome(record, diverged, saturated / samples)
+    return EpisodeOutcome(record, trace.diverged, saturated / samples)

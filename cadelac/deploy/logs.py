@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from cadelac.closed_loop import measured_record
 from cadelac.deploy.loop import PHASES, TRACK, LoopResult
 from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
-from cadelac.robot.residual import residual_samples
 
 
 def _stats(x: np.ndarray) -> dict[str, float]:
@@ -110,7 +110,6 @@ def loop_record(
         track = np.flatnonzero(c["phase"][:n] == TRACK)
         w0 = c["wall"][track[0]] if track.size else c["wall"][0]
         t = c["wall"][:n] - w0
-    res = residual_samples(nominal, c["q"][: n + 1], c["qd"][: n + 1], tau, result.period)
     extra = {
         k: np.asarray(c[k][:n], dtype=float)
         for k in (
@@ -128,21 +127,19 @@ def loop_record(
     extra["phase"] = c["phase"][:n].astype(float)
     extra["clamped"] = c["clamped"][:n].astype(float)
     extra["rate_limited"] = c["rate_limited"][:n].astype(float)
-    return EpisodeRecord(
+    # A robot has no true acceleration: qdd_true is the measured finite difference.
+    return measured_record(
+        nominal,
         env_id=env_id,
         traj_id=traj_id,
-        payload_mass=payload.mass,
-        payload_com=payload.com_array,
+        payload=payload,
         seed=seed,
         q0=c["q"][0],
         t=t,
-        q=c["q"][:n],
-        qd=c["qd"][:n],
-        qdd=res.qdd,
-        qdd_true=res.qdd,
+        q=c["q"][: n + 1],
+        qd=c["qd"][: n + 1],
         tau=tau,
-        tau_nom=res.tau_nom,
-        tau_res=res.tau_res,
+        dt=result.period,
         q_ref=c["q_ref"][:n],
         qd_ref=c["qd_ref"][:n],
         qdd_ref=c["qdd_ref"][:n],
@@ -190,7 +187,6 @@ def episode_record(
     qd = c["qd"][bounds[: K + 1]]
     t = c["t"][bounds[:K]]
     dt = result.period * result.mpc_stride
-    res = residual_samples(nominal, q, qd, tau, dt)
     pred = np.zeros((K, nominal.nq))
     for j in range(K):
         nxt = idx[j] + 1
@@ -215,21 +211,18 @@ def episode_record(
             (s["arrival_wall"][idx[:K]] - s["publish_wall"][idx[:K]]) * 1e3, nan=-1.0
         ),
     }
-    return EpisodeRecord(
+    return measured_record(
+        nominal,
         env_id=env_id,
         traj_id=traj_id,
-        payload_mass=payload.mass,
-        payload_com=payload.com_array,
+        payload=payload,
         seed=seed,
         q0=q_ref[0],
         t=t,
-        q=q[:K],
-        qd=qd[:K],
-        qdd=res.qdd,
-        qdd_true=res.qdd,
+        q=q,
+        qd=qd,
         tau=tau,
-        tau_nom=res.tau_nom,
-        tau_res=res.tau_res,
+        dt=dt,
         q_ref=q_ref,
         qd_ref=qd_ref,
         qdd_ref=qdd_ref,

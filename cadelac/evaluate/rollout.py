@@ -9,9 +9,11 @@ Two execution modes:
   updated at 50 Hz (the simulator has no internal gravity compensation, so nothing is
   subtracted here; see ``cadelac.deploy`` for the robot version).
 
-A rollout that leaves any physical bound (non-finite state, |qd| > 20 rad/s, a joint more
-than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples recorded
-until then; it stays in every average.
+The control period itself is :func:`cadelac.closed_loop.run_closed_loop`, the loop
+``collect`` runs too. A rollout that leaves any physical bound
+(:data:`~cadelac.closed_loop.EVAL_DIVERGENCE`: non-finite state, |qd| > 20 rad/s, a joint
+more than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples
+recorded until then; it stays in every average.
 
 An episode with a swinging payload (``EpisodeSpec.pendulum``) needs a world built with
 ``SimConfig(pendulum=True)``; the oracle is then told its rigid equivalent (the mass at the
@@ -26,19 +28,24 @@ from typing import Literal
 
 import numpy as np
 
+from cadelac.closed_loop import (
+    EVAL_DIVERGENCE,
+    HardwareLaw,
+    ZeroOrderHold,
+    measured_record,
+    run_closed_loop,
+)
+from cadelac.closed_loop.loop import Actuate
 from cadelac.config import bounded, check_fields
 from cadelac.evaluate.policy import Policy
 from cadelac.evaluate.scenarios import EpisodeSpec
-from cadelac.hardware_law import PAPER_KD, PAPER_KP, hardware_torque
+from cadelac.hardware_law import PAPER_KD, PAPER_KP
 from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
-from cadelac.robot.residual import residual_samples
 from cadelac.sim.pendulum import rigid_equivalent
-from cadelac.sim.world import ArmSim
+from cadelac.sim.world import ArmSim, Measurement
 
 Mode = Literal["direct", "robot"]
-DIVERGED_SPEED = 20.0  # [rad/s]
-DIVERGED_LIMIT_EXCESS = 0.5  # [rad]
 
 
 @dataclass(frozen=True)
@@ -75,25 +82,19 @@ def rollout(
 ) -> RolloutResult:
     """Run ``episode`` with ``policy`` in ``sim`` and log it in the dataset format."""
     dt = sim.config.control_dt
-    nq = sim.nq
     W = settings.warmup_steps
     T = round(episode.duration / dt) + W  # steps simulated, warm-up included
     N = settings.horizon
     t = (np.arange(T + N + 1) - W) * dt
     q_ref, qd_ref, qdd_ref = episode.reference.evaluate(t)
-    q_lo, q_hi = nominal.spec.q_lower, nominal.spec.q_upper
     tau_max = nominal.spec.tau_limit
 
     sim.reset(q_ref[0], qd_ref[0], episode.payload, episode.pendulum)
     policy.set_true_payload(rigid_equivalent(episode.payload, episode.pendulum))
     policy.reset(q_ref[0], qd_ref[0])
 
-    q = np.zeros((T + 1, nq))
-    qd = np.zeros((T + 1, nq))
-    tau = np.zeros((T, nq))
-    tau_ff = np.zeros((T, nq))
-    qdd_true = np.zeros((T, nq))
-    tau_pred = np.zeros((T, nq))
+    tau_ff = np.zeros((T, sim.nq))
+    tau_pred = np.zeros((T, sim.nq))
     ee_pos = np.zeros((T, 3))
     mass = np.zeros(T)
     swing = np.zeros((T, 2))
@@ -101,24 +102,17 @@ def rollout(
     model_ms = np.zeros(T)
     fallbacks = 0
     statuses: dict[str, int] = {}
-    tau_prev: np.ndarray | None = None
-    diverged = False
-    kp, kd = np.asarray(settings.kp), np.asarray(settings.kd)
-    substeps = sim.config.substeps
-    fine_t = np.arange(substeps) * sim.config.physics_dt
-
     events = list(episode.events)
-    n_rec = T
-    for k in range(T + 1):
-        meas = sim.measure()
-        q[k], qd[k] = meas.q, meas.qd
+
+    def observe(k: int, q: np.ndarray, qd: np.ndarray) -> None:
         if k > 0:
             # The residual of sample k-1 is known now; predict it with the context the
             # policy used at k-1 (before act() below updates it).
             qdd_prev = (qd[k] - qd[k - 1]) / dt
             tau_pred[k - 1] = policy.predicted_residual(q[k - 1], qd[k - 1], qdd_prev)
-        if k == T:
-            break
+
+    def control(k: int, meas: Measurement, tau_prev: np.ndarray | None) -> np.ndarray:
+        nonlocal fallbacks
         while events and events[0].time <= t[k] + 1e-12:
             ev = events.pop(0)
             sim.set_payload(ev.payload)
@@ -140,42 +134,26 @@ def rollout(
         if k >= W:  # counts, like the metrics, cover the scored part only
             fallbacks += bool(step.fallback)
             statuses[step.status] = statuses.get(step.status, 0) + 1
-        if settings.mode == "direct":
-            qdd_true[k] = sim.step(u)
-            tau[k] = u
-        else:
-            # 1 kHz PD around the reference at the inner-loop times, MPC feed-forward held.
-            qr, qdr, _ = episode.reference.evaluate(t[k] + fine_t)
-            applied = np.zeros(nq)
-            for i in range(substeps):
-                q_i, qd_i = sim.data.qpos[:nq], sim.data.qvel[:nq]
-                # The simulator has no internal gravity compensation: g_nom=None.
-                cmd = hardware_torque(u, q_i, qd_i, qr[i], qdr[i], kp, kd, g_nom=None)
-                cmd = np.clip(cmd, -tau_max, tau_max)
-                acc = sim.step(cmd, substeps=1)
-                if i == 0:
-                    qdd_true[k] = acc
-                applied += cmd
-            tau[k] = applied / substeps
-        tau_prev = tau[k]
-        if (
-            not sim.is_finite()
-            or np.abs(sim.data.qvel[:nq]).max() > DIVERGED_SPEED
-            or np.any(sim.data.qpos[:nq] < q_lo - DIVERGED_LIMIT_EXCESS)
-            or np.any(sim.data.qpos[:nq] > q_hi + DIVERGED_LIMIT_EXCESS)
-        ):
-            diverged = True
-            n_rec = k + 1
-            meas = sim.measure()
-            q[k + 1] = np.nan_to_num(meas.q)
-            qd[k + 1] = np.nan_to_num(meas.qd)
-            break
+        return u
+
+    actuate: Actuate
+    if settings.mode == "direct":
+        actuate = ZeroOrderHold(sim)
+    else:
+        kp, kd = np.asarray(settings.kp), np.asarray(settings.kd)
+        actuate = HardwareLaw(sim, episode.reference, t, kp, kd, tau_max)
+    trace = run_closed_loop(sim, T, control, actuate, EVAL_DIVERGENCE, observe=observe)
+    q, qd, tau, qdd_true = trace.q, trace.qd, trace.tau, trace.qdd_true
+    n_rec = trace.periods
+    if trace.diverged:
+        # The state that closes the last recorded period, kept finite for the log.
+        meas = sim.measure()
+        q[n_rec] = np.nan_to_num(meas.q)
+        qd[n_rec] = np.nan_to_num(meas.qd)
 
     # Scored samples: from t = 0 on (unless the rollout diverged within the warm-up).
     s0 = W if n_rec > W else 0
     sl = slice(s0, n_rec)
-    q, qd = q[s0 : n_rec + 1], qd[s0 : n_rec + 1]
-    res = residual_samples(nominal, q, qd, tau[sl], dt)
     ee_ref = nominal.ee_position_batch(q_ref[sl])
     extra = {
         "tau_pred": tau_pred[sl],
@@ -191,27 +169,25 @@ def rollout(
     rigid = rigid_equivalent(episode.payload, episode.pendulum)
     ev_t = np.array([e.time for e in episode.events], dtype=float)
     ev_m = np.array([e.payload.mass for e in episode.events], dtype=float)
-    record = EpisodeRecord(
+    record = measured_record(
+        nominal,
         env_id=episode.env_id,
         traj_id=episode.traj_id,
-        payload_mass=rigid.mass,
-        payload_com=rigid.com_array,
+        payload=rigid,
         seed=episode.seed,
         q0=q_ref[s0],
         t=t[sl],
-        q=q[:-1],
-        qd=qd[:-1],
-        qdd=res.qdd,
-        qdd_true=qdd_true[sl],
+        q=q[s0 : n_rec + 1],
+        qd=qd[s0 : n_rec + 1],
         tau=tau[sl],
-        tau_nom=res.tau_nom,
-        tau_res=res.tau_res,
+        dt=dt,
         q_ref=q_ref[sl],
         qd_ref=qd_ref[sl],
         qdd_ref=qdd_ref[sl],
+        qdd_true=qdd_true[sl],
         extra_arrays=extra,
         extra_attrs={
-            "diverged": diverged,
+            "diverged": trace.diverged,
             "mode": settings.mode,
             "policy": policy.name,
             "event_times": ev_t if ev_t.size else np.zeros(0),
@@ -219,4 +195,4 @@ def rollout(
             "fallbacks": fallbacks,
         },
     )
-    return RolloutResult(record, diverged, total_ms[sl], model_ms[sl], fallbacks, statuses)
+    return RolloutResult(record, trace.diverged, total_ms[sl], model_ms[sl], fallbacks, statuses)
