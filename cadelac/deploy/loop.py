@@ -18,6 +18,12 @@ the watchdog:
 
 Every cycle is logged (state, reference, law and sent torque, feed-forward age and scale,
 compute time); every MPC sample with its latency.
+
+In the code, phases 1-3 are the small classes :class:`_Approach`, :class:`_Settle` and
+:class:`_Track` (each: its length in cycles, its target at cycle ``i``, its MPC horizon),
+run in order by :class:`_Session`, whose cycle is: phase and index from the robot clock,
+target, feed-forward, law + guards + command, log. Phase 4 is the ``finally`` of
+:func:`run_loop`. Any reason to stop raises :class:`_Stop` with the stop reason.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -204,6 +210,275 @@ class _Buffers:
         )
 
 
+class _Target(NamedTuple):
+    """What a phase asks of the law at one cycle."""
+
+    q: np.ndarray  # reference position [rad], (nq,)
+    qd: np.ndarray  # reference velocity [rad/s], (nq,)
+    qdd: np.ndarray  # reference acceleration [rad/s²], (nq,) (logged; zero outside track)
+    w: float  # gain blend: 0 the approach gains, 1 the tracking gains
+
+
+_Horizon = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""q, qd, qdd references at the MPC nodes ``t + i mpc_dt``, i = 0..N, each (N + 1, nq)."""
+
+
+class _Approach:
+    """Phase 1: a minimum-jerk move from the arm's pose to the reference's start.
+
+    ``T = max(T_min, 1.875 max|Δq| / v_max)`` [s] (1.875 is the peak of the minimum-jerk
+    velocity profile, so no joint exceeds ``v_max``), stiff approach gains (``w = 0``), no MPC.
+    The phase lasts until cycle ``n - 1`` of the ``n = ceil(T / P) + 1`` samples of the move.
+    """
+
+    index = APPROACH
+    feedforward = False
+
+    def __init__(self, q_from: np.ndarray, q_to: np.ndarray, config: LoopConfig, P: float) -> None:
+        dq = q_to - q_from
+        T = max(config.approach_min_time, 1.875 * float(np.max(np.abs(dq))) / config.approach_speed)
+        self.n_samples = int(np.ceil(T / P)) + 1
+        self.cycles = self.n_samples - 1
+        self._q, self._qd, _ = MinJerkSegments([(0.0, T, q_from.copy(), q_to.copy())]).evaluate(
+            np.arange(self.n_samples) * P
+        )
+        self._zeros = np.zeros(q_from.size)
+
+    def target(self, i: int) -> _Target:
+        j = min(i, self.n_samples - 1)
+        return _Target(self._q[j], self._qd[j], self._zeros, 0.0)
+
+    def begin_cycle(self, i: int) -> None:
+        return None
+
+    def horizon(self, i: int) -> _Horizon:
+        raise AssertionError("the approach runs without the MPC")
+
+
+class _Settle:
+    """Phase 2: hold the start pose with the MPC running, while the policy's history fills.
+
+    The gains blend linearly from the approach gains to the tracking gains over the
+    ``cycles`` of the phase (``w = i / cycles``); the MPC sees a resting reference.
+    """
+
+    index = SETTLE
+    feedforward = True
+
+    def __init__(self, q_hold: np.ndarray, cycles: int, N: int) -> None:
+        nq = q_hold.size
+        self.cycles = cycles
+        self._q, self._zeros = q_hold.copy(), np.zeros(nq)
+        zero = np.zeros((N + 1, nq))  # one array for qd and qdd, as the policy always got
+        self._horizon = (np.tile(q_hold, (N + 1, 1)), zero, zero)
+
+    def target(self, i: int) -> _Target:
+        return _Target(self._q, self._zeros, self._zeros, i / self.cycles if self.cycles else 1.0)
+
+    def begin_cycle(self, i: int) -> None:
+        return None
+
+    def horizon(self, i: int) -> _Horizon:
+        return self._horizon
+
+
+class _Track:
+    """Phase 3: the reference on the 1 kHz grid, tracking gains, its payload events fired.
+
+    The MPC samples the reference every ``stride`` cycles (``mpc_dt``) at its ``N + 1`` nodes.
+    """
+
+    index = TRACK
+    feedforward = True
+
+    def __init__(
+        self,
+        grid: tuple[np.ndarray, np.ndarray, np.ndarray],
+        cycles: int,
+        stride: int,
+        N: int,
+        events: list[Any],
+        on_payload: Callable[[Payload], None] | None,
+        P: float,
+    ) -> None:
+        self._Q, self._QD, self._QDD = grid
+        self.cycles, self._stride, self._N, self._P = cycles, stride, N, P
+        self._events = sorted(events, key=lambda e: e.time)
+        self._on_payload = on_payload
+
+    def target(self, i: int) -> _Target:
+        return _Target(self._Q[i], self._QD[i], self._QDD[i], 1.0)
+
+    def begin_cycle(self, i: int) -> None:
+        while self._events and self._events[0].time <= i * self._P + 1e-9:
+            ev = self._events.pop(0)
+            if self._on_payload is not None:
+                self._on_payload(ev.payload)
+
+    def horizon(self, i: int) -> _Horizon:
+        sl = slice(i, i + self._stride * (self._N + 1), self._stride)
+        return self._Q[sl], self._QD[sl], self._QDD[sl]
+
+
+_Phase = _Approach | _Settle | _Track
+
+
+class _Stop(Exception):
+    """Ends the cycle loop: ``reason`` is the stop reason of the result."""
+
+    def __init__(self, reason: str, completed: bool = False) -> None:
+        super().__init__(reason)
+        self.reason, self.completed = reason, completed
+
+
+class _Session:
+    """One torque-control session: the phases in order, and the state the cycles share.
+
+    Each cycle (:meth:`cycle`) finds the phase and its cycle index ``i`` from the robot's
+    clock (:meth:`_phase_cycle`), asks the phase for its target, runs the feed-forward
+    (:meth:`_feedforward`), the law and the guards (:meth:`_command`) and logs the cycle.
+    A reason to stop raises :class:`_Stop`.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        feedforward: FeedForward,
+        nominal: NominalModel,
+        config: LoopConfig,
+        phases: tuple[_Approach, _Settle, _Track],
+        buf: _Buffers,
+        stride: int,
+        n_max: int,
+        interrupt: _Interrupt,
+    ) -> None:
+        self.robot, self.ff, self.nominal, self.config = robot, feedforward, nominal, config
+        self.phases, self.buf, self.stride, self.n_max = phases, buf, stride, n_max
+        self.interrupt = interrupt
+        self.P = robot.period
+        self.guard = StateGuard(SafetyLimits.for_robot(nominal.spec, config.safety))
+        self.watchdog = Watchdog(config.safety.stale_after, config.safety.decay_time)
+        self.kp, self.kd = np.asarray(config.kp, dtype=float), np.asarray(config.kd, dtype=float)
+        self.kp_a = np.asarray(config.approach_kp, float)
+        self.kd_a = np.asarray(config.approach_kd, float)
+        self.zeros = np.zeros(nominal.nq)
+        self.p = 0  # position of the current phase in `phases`
+        self.phase_t0 = np.inf  # robot time at which the current phase began [s]
+        self.settle_t0 = self.track_t0 = np.inf
+        self.k_seq = 0  # samples published so far (the policy's step index)
+        self.k_phase = 0  # samples published in the current phase
+        self.tau_mpc: np.ndarray | None = None  # newest feed-forward [N·m]
+        self.ff_t = -np.inf  # robot time of the sample it answers [s]
+        self.tau_sum, self.tau_count = self.zeros.copy(), 0  # applied torque since the sample
+        self.c = 0  # cycles logged
+
+    # -- the cycle loop (approach, settle, track); the stop is the caller's `finally`
+    def run(self, state: RobotState) -> None:
+        self.phase_t0 = state.time
+        while True:
+            self.cycle(state)
+            state = self.robot.wait_cycle()
+
+    def cycle(self, state: RobotState) -> None:
+        wall = time.perf_counter()
+        if self.interrupt.flag:
+            raise _Stop("interrupted (Ctrl-C)")
+        if self.c >= self.n_max:
+            raise _Stop("cycle budget exhausted")
+        q, qd = state.q, state.qd
+        phase, i = self._phase_cycle(state.time)
+        phase.begin_cycle(i)
+        target = phase.target(i)
+        age, scale = self._feedforward(phase, i, state) if phase.feedforward else (np.inf, 0.0)
+        g, tau, shaped = self._command(state, target, scale)
+        b, c = self.buf.c, self.c
+        b["t_robot"][c], b["wall"][c], b["phase"][c] = state.time, wall, phase.index
+        b["q"][c], b["qd"][c], b["q_ref"][c], b["qd_ref"][c] = q, qd, target.q, target.qd
+        b["qdd_ref"][c] = target.qdd
+        b["tau_cmd"][c], b["tau_law"][c], b["g_nom"][c] = shaped.tau, tau, g
+        b["tau_mpc"][c] = self.tau_mpc if self.tau_mpc is not None else np.nan
+        b["ff_scale"][c], b["ff_age"][c] = scale, age
+        b["clamped"][c], b["rate_limited"][c] = shaped.clamped, shaped.rate_limited
+        b["compute_us"][c] = (time.perf_counter() - wall) * 1e6
+        self.buf.n = self.c = c + 1
+
+    def _phase_cycle(self, t: float) -> tuple[_Phase, int]:
+        """The current phase and the cycle's index in it at robot time ``t`` [s].
+
+        A phase that is over hands over to the next one at ``t`` (several in one cycle when
+        a phase has no cycles); the end of the track completes the session.
+        """
+        while True:
+            phase = self.phases[self.p]
+            i = round((t - self.phase_t0) / self.P)
+            if i < phase.cycles:
+                return phase, i
+            if self.p == len(self.phases) - 1:
+                raise _Stop("completed", completed=True)
+            self.p += 1
+            self.phase_t0, self.k_phase = t, 0
+            if self.phases[self.p].index == SETTLE:
+                self.settle_t0 = t
+            else:
+                self.track_t0 = t
+
+    def _feedforward(self, phase: _Phase, i: int, state: RobotState) -> tuple[float, float]:
+        """Publish a sample every ``stride`` cycles, take the newest result; return the
+        feed-forward's age [s] and its watchdog scale."""
+        if i >= self.k_phase * self.stride:
+            k = self.k_seq
+            tau_prev = None if k == 0 or self.tau_count == 0 else self.tau_sum / self.tau_count
+            refs = phase.horizon(i)
+            self.ff.publish(Sample(k, state.time, state.q, state.qd, tau_prev, *refs, reset=k == 0))
+            s = self.buf.s
+            s["k"][k], s["cycle"][k], s["t"][k] = k, self.c, state.time
+            s["phase"][k], s["publish_wall"][k] = phase.index, time.perf_counter()
+            self.buf.m = k + 1
+            self.k_seq += 1
+            self.k_phase += 1
+            self.tau_sum, self.tau_count = self.zeros.copy(), 0
+        res = self.ff.poll()
+        if res is not None:
+            _record_result(self.buf, res)
+            if not np.all(np.isfinite(res.tau)):
+                raise _Stop("non-finite feed-forward from the policy")
+            self.tau_mpc, self.ff_t = res.tau, res.t
+        # Before the first result the age counts from the start of the settle.
+        age = state.time - (self.ff_t if self.tau_mpc is not None else self.settle_t0)
+        scale = self.watchdog.scale(age) if self.tau_mpc is not None else 0.0
+        if self.watchdog.expired(age):
+            raise _Stop(_watchdog_reason(age, self.config.safety, self.ff.error))
+        return age, scale
+
+    def _command(
+        self, state: RobotState, target: _Target, scale: float
+    ) -> tuple[np.ndarray, np.ndarray, Any]:
+        """The law with the faded feed-forward, the state guard, the shaped command sent."""
+        q, qd, robot = state.q, state.qd, self.robot
+        g = self.nominal.gravity(q)
+        mpc = self.tau_mpc
+        ff = g if mpc is None or scale == 0.0 else g + scale * (mpc - g)
+        w = target.w
+        tau = hardware_torque(
+            ff,
+            q,
+            qd,
+            target.q,
+            target.qd,
+            self.kp_a + w * (self.kp - self.kp_a),
+            self.kd_a + w * (self.kd - self.kd_a),
+            g if robot.gravity_compensated else None,
+        )
+        why = self.guard.check(q, qd, target.q)
+        if why is not None:
+            raise _Stop(why)
+        shaped = robot.command(JointCommand(tau, target.q, target.qd, q, qd))
+        # The torque in the model's convention: the robot adds g itself when it compensates.
+        self.tau_sum += shaped.tau + g if robot.gravity_compensated else shaped.tau
+        self.tau_count += 1
+        return g, tau, shaped
+
+
 def run_loop(
     robot: Robot,
     feedforward: FeedForward,
@@ -221,150 +496,36 @@ def run_loop(
     P = robot.period
     nq, N = nominal.nq, config.horizon
     stride = config.check_for(nq, P)
-    limits = SafetyLimits.for_robot(nominal.spec, config.safety)
-    guard = StateGuard(limits)
-    watchdog = Watchdog(config.safety.stale_after, config.safety.decay_time)
-    kp, kd = np.asarray(config.kp, dtype=float), np.asarray(config.kd, dtype=float)
-    kp_a, kd_a = np.asarray(config.approach_kp, float), np.asarray(config.approach_kd, float)
 
     n_track = round(reference.duration / P)
     grid = np.arange(n_track + stride * (N + 1) + 1) * P
     Q, QD, QDD = reference.evaluate(grid)
     n_settle = round(config.settle_time / P)
-    events = sorted(reference.events, key=lambda e: e.time)
 
     interrupt = _Interrupt()
-    state = robot.read_state()
-    dq = Q[0] - state.q
-    T_a = max(config.approach_min_time, 1.875 * float(np.max(np.abs(dq))) / config.approach_speed)
-    n_app = int(np.ceil(T_a / P)) + 1
-    QA, QDA, _ = MinJerkSegments([(0.0, T_a, state.q.copy(), Q[0].copy())]).evaluate(
-        np.arange(n_app) * P
+    approach = _Approach(robot.read_state().q, Q[0], config, P)
+    phases = (
+        approach,
+        _Settle(Q[0], n_settle, N),
+        _Track((Q, QD, QDD), n_track, stride, N, list(reference.events), on_payload, P),
     )
     # Room for a robot clock that runs slower than the loop (a simulator behind real time).
-    n_max = 2 * (n_app + n_settle + n_track) + 2000
+    n_max = 2 * (approach.n_samples + n_settle + n_track) + 2000
     buf = _Buffers(n_max, n_max // stride + 10, nq)
-    zeros = np.zeros(nq)
-    hold_q, hold_zero = Q[0].copy(), np.zeros((N + 1, nq))
-    hold_refs = np.tile(Q[0], (N + 1, 1))
+    session = _Session(robot, feedforward, nominal, config, phases, buf, stride, n_max, interrupt)
 
     reason, completed, error = "", False, None
-    tau_mpc: np.ndarray | None = None
-    ff_t = -np.inf
-    tau_sum, tau_count = zeros.copy(), 0
-    k_seq = 0  # samples published so far (the policy's step index)
-    k_phase = 0  # samples published in the current phase
-    phase = APPROACH
-    settle_t0 = track_t0 = np.inf
     with interrupt.installed():
         try:
-            state = robot.start_control()
-            phase_t0 = state.time
-            c = 0
-            while True:
-                wall = time.perf_counter()
-                if interrupt.flag:
-                    reason = "interrupted (Ctrl-C)"
-                    break
-                if c >= n_max:
-                    reason = "cycle budget exhausted"
-                    break
-                q, qd = state.q, state.qd
-                # --- phase bookkeeping and the reference at this cycle
-                if phase == APPROACH:
-                    i = round((state.time - phase_t0) / P)
-                    if i >= n_app - 1:
-                        phase, settle_t0, k_phase = SETTLE, state.time, 0
-                if phase == SETTLE:
-                    i = round((state.time - settle_t0) / P)
-                    if i >= n_settle:
-                        phase, track_t0, k_phase = TRACK, state.time, 0
-                if phase == TRACK:
-                    i = round((state.time - track_t0) / P)
-                    if i >= n_track:
-                        completed, reason = True, "completed"
-                        break
-                    while events and events[0].time <= i * P + 1e-9:
-                        ev = events.pop(0)
-                        if on_payload is not None:
-                            on_payload(ev.payload)
-                if phase == APPROACH:
-                    j = min(i, n_app - 1)
-                    q_r, qd_r, w = QA[j], QDA[j], 0.0
-                elif phase == SETTLE:
-                    q_r, qd_r, w = hold_q, zeros, (i / n_settle if n_settle else 1.0)
-                else:
-                    q_r, qd_r, w = Q[i], QD[i], 1.0
-                # --- feed-forward: publish a sample every mpc_dt, take the newest result
-                if phase == APPROACH:
-                    age, scale = np.inf, 0.0
-                else:
-                    if i >= k_phase * stride:
-                        tau_prev = None if k_seq == 0 or tau_count == 0 else tau_sum / tau_count
-                        if phase == SETTLE:
-                            refs = (hold_refs, hold_zero, hold_zero)
-                        else:
-                            sl = slice(i, i + stride * (N + 1), stride)
-                            refs = (Q[sl], QD[sl], QDD[sl])
-                        feedforward.publish(
-                            Sample(k_seq, state.time, q, qd, tau_prev, *refs, reset=k_seq == 0)
-                        )
-                        s = buf.s
-                        s["k"][k_seq], s["cycle"][k_seq], s["t"][k_seq] = k_seq, c, state.time
-                        s["phase"][k_seq], s["publish_wall"][k_seq] = phase, time.perf_counter()
-                        buf.m = k_seq + 1
-                        k_seq += 1
-                        k_phase += 1
-                        tau_sum, tau_count = zeros.copy(), 0
-                    res = feedforward.poll()
-                    if res is not None:
-                        _record_result(buf, res)
-                        if not np.all(np.isfinite(res.tau)):
-                            reason = "non-finite feed-forward from the policy"
-                            break
-                        tau_mpc, ff_t = res.tau, res.t
-                    # Before the first result the age counts from the start of the settle.
-                    age = state.time - (ff_t if tau_mpc is not None else settle_t0)
-                    scale = watchdog.scale(age) if tau_mpc is not None else 0.0
-                    if watchdog.expired(age):
-                        reason = _watchdog_reason(age, config.safety, feedforward.error)
-                        break
-                # --- the law, the guards, the command
-                g = nominal.gravity(q)
-                ff = g if tau_mpc is None or scale == 0.0 else g + scale * (tau_mpc - g)
-                tau = hardware_torque(
-                    ff,
-                    q,
-                    qd,
-                    q_r,
-                    qd_r,
-                    kp_a + w * (kp - kp_a),
-                    kd_a + w * (kd - kd_a),
-                    g if robot.gravity_compensated else None,
-                )
-                why = guard.check(q, qd, q_r)
-                if why is not None:
-                    reason = why
-                    break
-                shaped = robot.command(JointCommand(tau, q_r, qd_r, q, qd))
-                tau_sum += shaped.tau + g if robot.gravity_compensated else shaped.tau
-                tau_count += 1
-                # --- log
-                b = buf.c
-                b["t_robot"][c], b["wall"][c], b["phase"][c] = state.time, wall, phase
-                b["q"][c], b["qd"][c], b["q_ref"][c], b["qd_ref"][c] = q, qd, q_r, qd_r
-                b["qdd_ref"][c] = QDD[i] if phase == TRACK else zeros
-                b["tau_cmd"][c], b["tau_law"][c], b["g_nom"][c] = shaped.tau, tau, g
-                b["tau_mpc"][c] = tau_mpc if tau_mpc is not None else np.nan
-                b["ff_scale"][c], b["ff_age"][c] = scale, age
-                b["clamped"][c], b["rate_limited"][c] = shaped.clamped, shaped.rate_limited
-                b["compute_us"][c] = (time.perf_counter() - wall) * 1e6
-                buf.n = c = c + 1
-                state = robot.wait_cycle()
+            session.run(robot.start_control())
+        except _Stop as stop:
+            reason, completed = stop.reason, stop.completed
         except Exception as exc:
             error = exc
             reason = f"error: {type(exc).__name__}: {exc}"
         finally:
+            # Phase 4, stop: the backend's controlled stop (damping to rest), whatever ended
+            # the session.
             try:
                 robot.stop()
             except Exception as exc:
@@ -375,6 +536,7 @@ def run_loop(
     # Time from the start of tracking (negative before it); from the first cycle if it never
     # started.
     t_robot = cycles["t_robot"]
+    track_t0 = session.track_t0
     t0 = track_t0 if np.isfinite(track_t0) else (t_robot[0] if t_robot.size else 0.0)
     cycles["t"] = t_robot - t0
     samples["t"] = samples["t"] - t0
