@@ -34,7 +34,7 @@ import pinocchio as pin
 from rich.console import Console
 from rich.table import Table
 
-from cadelac.io.dataset import open_dataset
+from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
 
 

@@ -39,7 +39,7 @@ from rich.table import Table
 from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, make_controller
 from cadelac.control.ekf import ExternalForceEKF
 from cadelac.control.settings import EKFSettings
-from cadelac.io.dataset import EpisodeRecord, open_dataset
+from cadelac.io import EpisodeRecord, open_dataset
 from cadelac.robot import NominalModel, get_robot
 
 Q_FORCE = (0.01, 0.1, 1.0, 10.0, 100.0)
