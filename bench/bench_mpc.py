@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, cadelac_mpc, nominal_mpc
 from cadelac.control.residual import random_delan_residual
 from cadelac.robot import NominalModel, get_robot
 
@@ -87,6 +87,13 @@ def _loop(
     return np.asarray(rows[10:])  # skip the cold start
 
 
+def _build(name: str, nominal: NominalModel, settings: MPCSettings, kw: dict[str, Any]):
+    """The controller of one benchmark run: ``nominal``, or ``cadelac`` with ``kw["residual"]``."""
+    if name == "cadelac":
+        return cadelac_mpc(nominal, kw["residual"], settings)
+    return nominal_mpc(nominal, settings)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
@@ -119,14 +126,14 @@ def main(argv: list[str] | None = None) -> int:
             )
             kw = {"residual": residual} if name == "cadelac" else {}
             t0 = time.perf_counter()
-            ctrl = make_controller(name, settings=settings, nominal=nominal, **kw)
+            ctrl = _build(name, nominal, settings, kw)
             first = time.perf_counter() - t0
             assert isinstance(ctrl, MPCController)
             info = ctrl.build_info
             if extra.get("weights") == "parameter":
                 kw = {"residual": retrained}  # a retrained model: should be a cache hit
             t0 = time.perf_counter()
-            ctrl = make_controller(name, settings=settings, nominal=nominal, **kw)
+            ctrl = _build(name, nominal, settings, kw)
             cached = time.perf_counter() - t0
             assert isinstance(ctrl, MPCController)
             starts[label] = {

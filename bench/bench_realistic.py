@@ -25,9 +25,9 @@ import time
 from pathlib import Path
 
 from cadelac.compare import compare
-from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
-from cadelac.evaluate.runner import RESULTS_FILE
-from cadelac.evaluate.scenarios import default_mode
+from cadelac.evaluate import EvalConfig, evaluate
+from cadelac.results import RESULTS_FILE
+from cadelac.scenarios import ScenarioConfig, default_mode
 
 SCENARIOS = ("chirp", "lemniscate", "pick-place")
 PAPER_MPC = {"residual_projection": "none", "torque_cost": "absolute"}

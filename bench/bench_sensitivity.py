@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, cadelac_mpc
 from cadelac.robot import NominalModel, get_robot
 
 AMPLITUDE = np.array([0.5, 0.3, 0.5, 0.4, 0.8, 0.5, 0.8])
@@ -75,7 +75,7 @@ def main() -> None:
         modes[f"frozen/{s}"] = MPCSettings(build=vm, residual_jacobian_stride=s)
     ctrls: dict[str, MPCController] = {}
     for name, settings in modes.items():
-        c = make_controller("cadelac", settings=settings, nominal=nominal, residual=residual)
+        c = cadelac_mpc(settings=settings, nominal=nominal, residual=residual)
         assert isinstance(c, MPCController)
         ctrls[name] = c
     plant = ctrls["exact"]

@@ -31,10 +31,8 @@ from typing import Any
 import numpy as np
 
 from cadelac.errors import CadelacError
-from cadelac.evaluate.runner import RESULTS_FILE
+from cadelac.results import RESULTS_FILE, RESULTS_FORMAT
 
-RESULTS_FORMAT = "cadelac-eval-results"
-"""Value of the ``format`` key of ``eval_results.json``."""
 RESULTS_VERSION = 1
 """Newest ``version`` of ``eval_results.json`` this code reads."""
 LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")

@@ -12,8 +12,9 @@ from pathlib import Path
 
 from cadelac.collect import CollectConfig, collect
 from cadelac.compare import compare
-from cadelac.evaluate import EvalConfig, ScenarioConfig, available_policies, evaluate
-from cadelac.evaluate.scenarios import default_mode
+from cadelac.evaluate import EvalConfig, evaluate
+from cadelac.policies import available_policies
+from cadelac.scenarios import ScenarioConfig, default_mode
 
 DEMO_CONTROLLERS = ("nominal", "ekf", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")

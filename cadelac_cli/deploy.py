@@ -7,14 +7,12 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-import yaml
 from rich.markup import escape
 from rich.table import Table
 
 from cadelac.config import from_mapping, merge, parse_sets
 from cadelac.deploy import DeployConfig, SafetyConfig, deploy
 from cadelac.deploy.runner import fitting_time_scale
-from cadelac.errors import ConfigError
 from cadelac_cli.common import WORLD_HELP, cli_errors, console, err_console, load_yaml_config
 
 
@@ -35,19 +33,6 @@ def _timing_table(summary: dict) -> Table:
             escape(name), *(f"{s.get(k, float('nan')):.3f}" for k in ("p50", "p99", "max"))
         )
     return table
-
-
-def _options(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--option needs KEY=VALUE, got {item!r}")
-        try:
-            out[key] = yaml.safe_load(value)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"--option {key}: not a YAML value ({exc})") from None
-    return out
 
 
 def deploy_command(
@@ -115,7 +100,11 @@ def deploy_command(
     ] = None,
     option: Annotated[
         list[str] | None,
-        typer.Option("--option", "-o", help="Policy option KEY=VALUE (YAML value); repeatable."),
+        typer.Option(
+            "--option",
+            "-o",
+            help="Policy option KEY=VALUE (YAML value, dotted KEY for nested ones); repeatable.",
+        ),
     ] = None,
     config: Annotated[
         Path | None,
@@ -181,7 +170,9 @@ def deploy_command(
         if safety:
             over["loop"] = {"safety": safety}
         if option:
-            over["options"] = _options(option)
+            # The grammar of --set (one for every command): a YAML value, a dotted key
+            # for a nested option (mpc.r_weight=[...] is mpc={r_weight: [...]}).
+            over["options"] = parse_sets(option, "--option")
         data = merge(data, over)
         cfg = from_mapping(DeployConfig, data)
         auto_scale = "time_scale" not in data

@@ -11,12 +11,12 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from cadelac.config import from_mapping, parse_value, to_plain
+from cadelac.config import from_mapping, merge, parse_sets, to_plain
 from cadelac.errors import ConfigError
-from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
-from cadelac.evaluate.scenarios import default_mode
+from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
+from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.sim.world import SimConfig
 from cadelac_cli.common import (
     SET_HELP,
@@ -75,20 +75,11 @@ def parse_mpc_options(items: list[str], base: dict[str, Any] | None = None) -> d
     known = {f.name for f in dataclasses.fields(MPCSettings)} - {"build", "horizon", "dt"}
     if not isinstance(base, dict | None):
         raise ConfigError(f"the config's 'mpc' must be a mapping, got {type(base).__name__}")
-    out: dict[str, Any] = {}
-    for key in base or {}:
+    flags = parse_sets(items, "--mpc")  # the grammar of --set
+    for key in [*(base or {}), *flags]:
         if key not in known:
             raise ConfigError(f"unknown MPC setting {key!r}; known: {', '.join(sorted(known))}")
-    out.update(base or {})
-    for item in items:
-        key, sep, raw = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise ConfigError(f"--mpc expects KEY=VALUE, got {item!r}")
-        if key not in known:
-            raise ConfigError(f"unknown MPC setting {key!r}; known: {', '.join(sorted(known))}")
-        value = parse_value(raw, f"--mpc {key}")
-        out[key] = tuple(value) if isinstance(value, list) else value
+    out = merge(base or {}, {k: tuple(v) if isinstance(v, list) else v for k, v in flags.items()})
     settings = from_mapping(MPCSettings, out, "mpc")  # validates (raises ConfigError)
     # The checked, normalised values (``"0.5"`` -> 0.5), as plain data for the results file.
     return {k: to_plain(getattr(settings, k)) for k in out}

@@ -16,7 +16,7 @@ from cadelac.collect.config import CollectConfig
 from cadelac.config import bounded, check_fields, from_mapping, load_yaml, parse_sets, to_plain
 from cadelac.control.settings import EKFSettings, MPCSettings
 from cadelac.errors import ConfigError
-from cadelac.evaluate.scenarios import ScenarioConfig
+from cadelac.scenarios import ScenarioConfig
 from cadelac.sim.world import SimConfig
 from cadelac.training.config import TrainConfig, resolve_config
 from cadelac_cli.main import app

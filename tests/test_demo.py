@@ -11,9 +11,8 @@ from typer.testing import CliRunner
 
 import cadelac.demo as demo
 from cadelac.demo import DemoReport, run_demo
-from cadelac.evaluate import ScenarioConfig
-from cadelac.evaluate.scenarios import default_mode
 from cadelac.io.dataset import open_dataset
+from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac_cli.main import app
 
 

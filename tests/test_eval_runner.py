@@ -13,8 +13,8 @@ import pytest
 
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
-from cadelac.evaluate.runner import RESULTS_FILE
 from cadelac.io.dataset import open_dataset
+from cadelac.results import RESULTS_FILE
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "eval_results.md"
 SMALL = ScenarioConfig(envs=2, trajs=2, seed=3, duration=0.6)

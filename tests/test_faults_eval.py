@@ -20,8 +20,9 @@ from typer.testing import CliRunner
 import cadelac.evaluate.runner as runner_module
 from cadelac.errors import RunDirError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
-from cadelac.evaluate.runner import PARTIAL_DIR, RESULTS_FILE
+from cadelac.evaluate.runner import PARTIAL_DIR
 from cadelac.io.dataset import open_dataset
+from cadelac.results import RESULTS_FILE
 from cadelac_cli.main import app
 
 # 10 episodes in chunks of 2 on 2 workers: the first stored episode lands well before the

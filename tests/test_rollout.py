@@ -14,11 +14,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cadelac.evaluate import PolicyContext, PolicyStep, ScenarioConfig, make_episodes, make_policy
-from cadelac.evaluate.metrics import aggregate, episode_metrics
 from cadelac.evaluate.rollout import PAPER_KD, PAPER_KP, RolloutResult, RolloutSettings, rollout
-from cadelac.evaluate.scenarios import EpisodeSpec, PayloadEvent
+from cadelac.policies import PolicyContext, PolicyStep, make_policy
+from cadelac.results import aggregate, episode_metrics
 from cadelac.robot import NO_PAYLOAD, NominalModel, Payload, RobotSpec
+from cadelac.scenarios import EpisodeSpec, PayloadEvent, ScenarioConfig, make_episodes
 from cadelac.sim import ArmSim, SimConfig
 from cadelac.sim.pendulum import PendulumPayload
 

@@ -1,14 +1,15 @@
 """Model predictive control: SQP-RTI tracking MPC on four prediction models, the EKF
-baseline and a controller registry.
+baseline and one typed builder per controller.
 
-    from cadelac.control import make_controller, MPCSettings
-    ctrl = make_controller("cadelac", "panda", residual=exported, settings=MPCSettings())
+    from cadelac.control import cadelac_mpc, MPCSettings
+    ctrl = cadelac_mpc(nominal, exported, MPCSettings())
     ctrl.reset(q, qd)
     out = ctrl.step(q, qd, q_ref, qd_ref, z=z)      # q_ref, qd_ref: (N+1, 7) at 20 ms
     out.tau, out.status, out.t_total, out.t_model, out.qp_iterations
 """
 
 from cadelac.control.compiled import FAST_BUILD, BuildInfo, BuildOptions, CompilationError
+from cadelac.control.controllers import cadelac_mpc, ekf_mpc, nominal_mpc, oracle_mpc
 from cadelac.control.ekf import ExternalForceEKF, ForceEstimate
 from cadelac.control.ekf_controller import EKFMPCController
 from cadelac.control.mpc import MPCController, MPCStepResult
@@ -20,12 +21,6 @@ from cadelac.control.prediction_models import (
     ResidualPrediction,
     build_prediction_model,
 )
-from cadelac.control.registry import (
-    Controller,
-    available_controllers,
-    make_controller,
-    register_controller,
-)
 from cadelac.control.residual import ResidualFunctions, random_delan_residual, zero_residual
 from cadelac.control.settings import EKFSettings, MPCSettings
 
@@ -34,7 +29,6 @@ __all__ = [
     "BuildInfo",
     "BuildOptions",
     "CompilationError",
-    "Controller",
     "EKFMPCController",
     "EKFSettings",
     "ExternalForceEKF",
@@ -48,10 +42,11 @@ __all__ = [
     "PredictionModel",
     "ResidualFunctions",
     "ResidualPrediction",
-    "available_controllers",
     "build_prediction_model",
-    "make_controller",
+    "cadelac_mpc",
+    "ekf_mpc",
+    "nominal_mpc",
+    "oracle_mpc",
     "random_delan_residual",
-    "register_controller",
     "zero_residual",
 ]

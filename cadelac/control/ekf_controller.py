@@ -58,13 +58,10 @@ class EKFMPCController:
         q_ref: np.ndarray,
         qd_ref: np.ndarray,
         *,
-        z: np.ndarray | None = None,
-        tau_ext: np.ndarray | None = None,
         qdd_ref: np.ndarray | None = None,
     ) -> MPCStepResult:
-        """EKF update with ``(q, qd)``, then one MPC step with the estimated ``tau_ext``."""
-        if z is not None or tau_ext is not None:
-            raise ConfigError("EKF-MPC estimates tau_ext itself and takes no context z")
+        """EKF update with ``(q, qd)``, then one MPC step with the estimated ``tau_ext``
+        (it estimates ``tau_ext`` itself: there is no context to pass)."""
         t0 = time.perf_counter()
         self.estimate = est = self.ekf.update(
             np.asarray(q, dtype=float), np.asarray(qd, dtype=float), self._last_tau

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import casadi as ca
 import numpy as np
 
 from cadelac.control.arm_ode import ArmODE
@@ -104,6 +105,11 @@ class ResidualPrediction(PredictionModel):
         if z is None:
             raise ConfigError("the CaDeLaC model needs the context z at every step")
         return self.ode.layout.pack(z=z)
+
+    def residual_torque_function(self) -> ca.Function:
+        """``(q, qd, qdd, z) -> tau~`` [N·m]: the residual exactly as this model uses it
+        (inertia scale and projection included), for logging its predictions."""
+        return self.ode.residual_torque_function()
 
 
 class OraclePrediction(PredictionModel):

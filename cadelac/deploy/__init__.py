@@ -1,15 +1,16 @@
 """Deploy a controller on a robot: the paper's 1 kHz law with a 50 Hz MPC feed-forward.
 
-``hardware_torque`` (the law), robot backends behind :class:`Robot` (``sim``,
-``pylibfranka``, ``franky``, ``panda-py``, ``mock``), the feed-forward worker, the safety
-layer, the loop and :func:`deploy`, which runs it all and writes the logs.
+``hardware_torque`` (the law, from :mod:`cadelac.policies.law`), robot backends behind
+:class:`Robot` (``sim``, ``pylibfranka``, ``franky``, ``panda-py``, ``mock``), the
+feed-forward worker, the safety layer, the loop and :func:`deploy`, which runs it all and
+writes the logs.
 """
 
-from cadelac.deploy.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.deploy.loop import LoopConfig, LoopResult, run_loop
 from cadelac.deploy.robots import JointCommand, Robot, RobotError, RobotState, make_robot
 from cadelac.deploy.runner import DeployAborted, DeployConfig, DeployOutput, deploy
 from cadelac.deploy.safety import SafetyConfig
+from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
 
 __all__ = [
     "PAPER_KD",

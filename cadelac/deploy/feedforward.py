@@ -86,9 +86,8 @@ class PolicySpec:
 
 
 def build_policy(spec: PolicySpec) -> Any:
-    """The policy of ``spec`` (imports :mod:`cadelac.evaluate` so every policy is registered)."""
-    import cadelac.evaluate  # noqa: F401  (registers the MPC policies)
-    from cadelac.evaluate.policy import PolicyContext, make_policy
+    """The policy of ``spec``: from the registry, or from ``spec.factory``."""
+    from cadelac.policies import PolicyContext, make_policy
     from cadelac.robot import NominalModel, get_robot
 
     nominal = NominalModel.for_world(get_robot(spec.robot), spec.world)
@@ -174,23 +173,23 @@ class _Worker:
         A learned policy's first steps differ from its steady state: the context encoder
         runs first when the history holds a residual (torch initialises its kernels then:
         ~0.3 s), and CaDeLaC solves with its residual MPC only once the history is full
-        (:class:`~cadelac.evaluate.mpc_policies.MPCPolicy`). Warming up with one step left
-        both for the first real samples (0.3 s for the first, measured), which the loop's
-        watchdog then stopped. So a policy with a context history is stepped
-        ``n_history + 2`` times, fed back its own torque; any other once (as before). Then
-        it is reset.
+        (:class:`~cadelac.policies.cadelac.CaDeLaCPolicy`). Warming up with one step would
+        leave both for the first real samples, which the loop's watchdog then stopped. So
+        the policy is stepped :attr:`~cadelac.policies.Policy.warmup_steps` times (CaDeLaC:
+        ``n_history + 2``; the others, and a factory's object without the attribute: once),
+        fed back its own torque, asking for its predicted residual after each step when it
+        takes more than one. Then it is reset.
         """
         z = np.zeros((horizon + 1, self.nq))
         qr = np.tile(q0, (horizon + 1, 1))
         rest = np.zeros(self.nq)
-        history = getattr(getattr(self.policy, "context", None), "history", None)
-        steps = int(getattr(history, "n", 0)) + 2 if history is not None else 1
+        steps = max(1, int(getattr(self.policy, "warmup_steps", 1)))
         self.policy.reset(q0, rest)
         tau: np.ndarray | None = None
         for _ in range(steps):
             step = self.policy.act(q0, rest, qr, z, z, tau)
             tau = np.asarray(step.tau, dtype=float)
-            if history is not None:
+            if steps > 1:
                 self.policy.predicted_residual(q0, rest, rest)
         self.policy.reset(q0, rest)
         self._prev = None

@@ -34,11 +34,11 @@ import numpy as np
 
 from cadelac.config import bounded, check_fields
 from cadelac.deploy.feedforward import FeedForward, FFResult, Sample
-from cadelac.deploy.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.deploy.reference import DeployReference
 from cadelac.deploy.robots.base import JointCommand, Robot, RobotState
 from cadelac.deploy.safety import SafetyConfig, SafetyLimits, StateGuard, Watchdog
 from cadelac.errors import ConfigError
+from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
 from cadelac.trajectories.sampled import MinJerkSegments

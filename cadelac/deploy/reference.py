@@ -1,4 +1,4 @@
-"""What the arm tracks during a deploy: an evaluation scenario's episode or a reference file.
+"""What the arm tracks during a deploy: a scenario's episode or a reference file.
 
 Reference files hold joint positions over time; velocities and accelerations come from a
 cubic spline through them with clamped ends (zero velocity: the move to the start ends at
@@ -23,15 +23,15 @@ import numpy as np
 
 from cadelac.deploy.safety import SafetyLimits
 from cadelac.errors import ConfigError
-from cadelac.evaluate.scenarios import (
+from cadelac.robot.payload import NO_PAYLOAD, Payload
+from cadelac.robot.spec import RobotSpec
+from cadelac.scenarios import (
     PayloadEvent,
     Reference,
     ScenarioConfig,
     available_scenarios,
     make_episodes,
 )
-from cadelac.robot.payload import NO_PAYLOAD, Payload
-from cadelac.robot.spec import RobotSpec
 
 REFERENCE_SUFFIXES = (".npz", ".csv")
 

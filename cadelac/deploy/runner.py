@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from cadelac import __version__
-from cadelac.config import bounded, check_fields, coerce, to_plain
+from cadelac.config import bounded, check_fields, to_plain
 from cadelac.deploy.feedforward import PolicySpec, make_feedforward
 from cadelac.deploy.logs import episode_record, loop_record, loop_timing
 from cadelac.deploy.loop import LoopConfig, LoopResult, run_loop
@@ -44,10 +44,10 @@ from cadelac.deploy.robots import (
 )
 from cadelac.deploy.safety import SafetyLimits, StateGuard
 from cadelac.errors import CadelacError, ConfigError, RunDirError
-from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
-from cadelac.evaluate.runner import RESULTS_FILE
 from cadelac.io.dataset import DatasetAttrs, write_log
 from cadelac.io.paths import check_output_dir
+from cadelac.policies import check_option_names, check_policy_options, policy_class
+from cadelac.results import RESULTS_FILE, RESULTS_FORMAT, aggregate, episode_metrics, timing_stats
 from cadelac.robot import NominalModel, get_robot
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.sim.world import SimConfig, World
@@ -96,8 +96,8 @@ class DeployConfig:
             (default: the scenario's payload for sim, none for a real robot unless given).
         dry_run: connect and read the state only.
         loop: loop, gains and safety settings.
-        options: policy options (checked against the controller's known ones before the
-            policy starts).
+        options: policy options (checked against the ones the policy declares before it
+            starts).
         factory: ``module:callable`` policy factory (overrides the registry).
     """
 
@@ -341,36 +341,22 @@ def check_out_dir(out_dir: Path, *, force: bool) -> None:
             )
 
 
-_MPC_CONTROLLERS = ("nominal", "ekf", "oracle", "cadelac")
-KNOWN_OPTIONS: dict[str, tuple[str, ...]] = {
-    # What cadelac.evaluate.mpc_policies.MPCPolicy and LQRPolicy read from their options.
-    "nominal": ("mpc",),
-    "ekf": ("mpc",),
-    "oracle": ("mpc",),
-    "cadelac": ("mpc", "z_cutoff_hz"),
-    "lqr": (),
-}
-
-
 def check_policy(config: DeployConfig) -> None:
     """Refuse, before the policy starts, what would make its worker fail at start.
 
     * an unknown controller name (the registry's list), a ``--factory`` that does not
       import or is not callable;
-    * option keys the controller does not read (:data:`KNOWN_OPTIONS`; a factory may list
-      its own in an ``OPTIONS`` attribute, else its options are not checked);
-    * ``mpc``: a mapping of :class:`~cadelac.control.settings.MPCSettings` fields except
-      ``horizon`` and ``dt`` (the deploy's ``loop.horizon``/``loop.mpc_dt``), built here so
-      that a bad value is refused now;
-    * ``z_cutoff_hz``: finite, in (0, 1 / (2 mpc_dt)] (the context's low-pass below the MPC's
-      Nyquist rate);
-    * ``cadelac``: a ``--run`` directory with a best checkpoint.
+    * options the policy does not declare in its ``OPTIONS`` (a factory may list its own
+      in an ``OPTIONS`` attribute, else its options are not checked), and option values it
+      refuses (:meth:`~cadelac.policies.Policy.check_options` for the loop's ``mpc_dt`` and
+      ``horizon``; see :func:`~cadelac.policies.check_policy_options`);
+    * a controller built from a trained run (``NEEDS_RUN``: cadelac): a ``--run``
+      directory with a best checkpoint.
 
     Raises:
         ConfigError, RunDirError: one line naming the problem and, for keys, the valid ones.
     """
     opts = config.options
-    known: tuple[str, ...] | None
     if config.factory:
         module, _, attr = config.factory.partition(":")
         if not module or not attr:
@@ -382,59 +368,18 @@ def check_policy(config: DeployConfig) -> None:
         if not callable(obj):
             raise ConfigError(f"policy factory {config.factory!r} is not callable")
         names = getattr(obj, "OPTIONS", None)
-        known = None if names is None else tuple(names)
-    else:
-        from cadelac.evaluate.policy import available_policies
-
-        registered = available_policies()
-        if config.controller not in registered:
-            raise ConfigError(
-                f"unknown controller {config.controller!r}; available: {', '.join(registered)}"
-            )
-        known = KNOWN_OPTIONS.get(config.controller)
-    if known is not None:
-        unknown = [k for k in opts if k not in known]
-        if unknown:
-            raise ConfigError(
-                f"unknown --option {', '.join(map(repr, unknown))} for {config.controller}; "
-                f"valid: {', '.join(known) if known else 'none (it takes no options)'}"
-            )
-    if config.factory is None and config.controller in _MPC_CONTROLLERS:
-        _check_mpc_options(opts.get("mpc", {}), config.loop)
-        if "z_cutoff_hz" in opts:
-            nyquist = 0.5 / config.loop.mpc_dt
-            x = coerce(opts["z_cutoff_hz"], float, "--option z_cutoff_hz")
-            if not 0.0 < x <= nyquist:
-                raise ConfigError(f"--option z_cutoff_hz must be in (0, {nyquist:g}] Hz, got {x:g}")
-    if config.factory is None and config.controller == "cadelac":
+        if names is not None:
+            check_option_names(config.controller, opts, tuple(names))
+        return
+    check_policy_options(
+        config.controller, opts, dt=config.loop.mpc_dt, horizon=config.loop.horizon
+    )
+    if policy_class(config.controller).NEEDS_RUN:
         if not config.run_dir:
-            raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+            raise ConfigError(f"the {config.controller} controller needs --run DIR (a trained run)")
         from cadelac.io.rundir import RunDir
 
         RunDir.open(config.run_dir).checkpoint_path("best")
-
-
-def _check_mpc_options(mpc: Any, loop: LoopConfig) -> None:
-    from cadelac.control.settings import MPCSettings
-
-    if not isinstance(mpc, Mapping):
-        raise ConfigError(
-            f"--option mpc must be a mapping of MPC settings, e.g. mpc={{r_weight: [...]}}, "
-            f"got {mpc!r}"
-        )
-    valid = [f.name for f in dataclasses.fields(MPCSettings) if f.name not in ("horizon", "dt")]
-    unknown = [str(k) for k in mpc if k not in valid]
-    if unknown:
-        raise ConfigError(
-            f"unknown --option mpc key {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
-            " (horizon and dt are the deploy loop's)"
-        )
-    try:
-        MPCSettings(horizon=loop.horizon, dt=loop.mpc_dt, **mpc)
-    except CadelacError as exc:
-        raise ConfigError(f"--option mpc: {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"--option mpc: invalid value ({exc})") from None
 
 
 def _log_attrs(config: DeployConfig, arm: str, spec: Any) -> DatasetAttrs:
@@ -689,7 +634,7 @@ def _write(
     total = result.samples["total_ms"]
     model = result.samples["model_ms"]
     summary: dict[str, Any] = {
-        "format": "cadelac-eval-results",
+        "format": RESULTS_FORMAT,
         "version": 1,
         "cadelac_version": __version__,
         "controller": config.controller,

@@ -1,7 +1,11 @@
-"""Closed-loop evaluation: scenarios, the policy interface, rollouts, metrics."""
+"""Closed-loop evaluation in the simulator: rollouts and the parallel, resumable runner.
 
-from cadelac.evaluate import mpc_policies as _mpc_policies  # noqa: F401  (registers MPC policies)
-from cadelac.evaluate.policy import (
+The policies (:mod:`cadelac.policies`) and scenarios (:mod:`cadelac.scenarios`) it runs
+live below it, shared with ``cadelac deploy``; their public names are exported here too.
+"""
+
+from cadelac.evaluate.runner import EvalConfig, EvalOutput, evaluate
+from cadelac.policies import (
     Policy,
     PolicyContext,
     PolicyStep,
@@ -9,8 +13,7 @@ from cadelac.evaluate.policy import (
     make_policy,
     register_policy,
 )
-from cadelac.evaluate.runner import EvalConfig, EvalOutput, evaluate
-from cadelac.evaluate.scenarios import (
+from cadelac.scenarios import (
     EpisodeSpec,
     PayloadEvent,
     ScenarioConfig,

@@ -1,4 +1,4 @@
-"""Closed-loop rollouts of a :class:`~cadelac.evaluate.policy.Policy` in the simulator.
+"""Closed-loop rollouts of a :class:`~cadelac.policies.Policy` in the simulator.
 
 Two execution modes:
 
@@ -27,12 +27,11 @@ from typing import Literal
 import numpy as np
 
 from cadelac.config import bounded, check_fields
-from cadelac.evaluate.policy import Policy
-from cadelac.evaluate.scenarios import EpisodeSpec
-from cadelac.hardware_law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.io.dataset import EpisodeRecord
+from cadelac.policies import PAPER_KD, PAPER_KP, Policy, hardware_torque
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.residual import residual_samples
+from cadelac.scenarios import EpisodeSpec
 from cadelac.sim.pendulum import rigid_equivalent
 from cadelac.sim.world import ArmSim
 

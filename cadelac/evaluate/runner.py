@@ -33,22 +33,21 @@ import numpy as np
 from cadelac import __version__
 from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError, RunDirError
-from cadelac.evaluate.metrics import aggregate, episode_metrics, timing_stats
-from cadelac.evaluate.policy import PolicyContext, available_policies, make_policy
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
-from cadelac.evaluate.scenarios import ScenarioConfig, available_scenarios, make_episodes
 from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, open_dataset, write_log
 from cadelac.io.rundir import write_error
+from cadelac.policies import PolicyContext, available_policies, make_policy, policy_class
 from cadelac.procs import (
     WorkerDiedError,
     deferred_interrupts,
     terminate_as_interrupt,
     worker_pool,
 )
+from cadelac.results import RESULTS_FILE, RESULTS_FORMAT, aggregate, episode_metrics, timing_stats
 from cadelac.robot import NominalModel, get_robot
+from cadelac.scenarios import ScenarioConfig, available_scenarios, make_episodes
 from cadelac.sim.world import ArmSim, SimConfig
 
-RESULTS_FILE = "eval_results.json"
 POLL_S = 0.1
 """How often the parent looks at Ctrl-C/SIGTERM while it waits for workers."""
 
@@ -79,8 +78,8 @@ class EvalConfig:
         if self.mode not in ("direct", "robot"):
             raise ConfigError(f"mode must be 'direct' or 'robot', got {self.mode!r}")
         # Fail before any directory or episode is made (the policy would, much later).
-        if self.controller == "cadelac" and not self.run_dir:
-            raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+        if policy_class(self.controller).NEEDS_RUN and not self.run_dir:
+            raise ConfigError(f"the {self.controller} controller needs --run DIR (a trained run)")
         if self.run_dir and not Path(self.run_dir).exists():
             raise RunDirError(f"no run directory or checkpoint at {self.run_dir}")
 
@@ -224,7 +223,7 @@ def evaluate(
         for k, v in f.statuses.items():
             statuses[k] = statuses.get(k, 0) + v
     summary = {
-        "format": "cadelac-eval-results",
+        "format": RESULTS_FORMAT,
         "version": 1,
         "cadelac_version": __version__,
         "controller": config.controller,
@@ -258,13 +257,14 @@ def evaluate(
 def _check_run_dir(config: EvalConfig) -> str | None:
     """Check ``config.run_dir`` before any work; the SHA-256 of the checkpoint it serves.
 
-    For the cadelac controller, a run directory must be one ``cadelac train`` made, with a
-    readable ``config.yaml`` and ``meta.json`` (:meth:`RunDir.open`) and a best checkpoint.
+    For a controller built from a trained run (``NEEDS_RUN``: cadelac), it must be one
+    ``cadelac train`` made, with a readable ``config.yaml`` and ``meta.json``
+    (:meth:`RunDir.open`) and a best checkpoint.
     The digest ties stored episodes to the weights that produced them, so a resumed
     evaluation never mixes episodes of two models.
     """
-    # Only the cadelac controller loads the run; the others ignore --run.
-    if not config.run_dir or config.controller != "cadelac":
+    # Only a controller built from a run loads it; the others ignore --run.
+    if not config.run_dir or not policy_class(config.controller).NEEDS_RUN:
         return None
     p = Path(config.run_dir)
     if p.is_dir():

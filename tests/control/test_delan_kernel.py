@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, cadelac_mpc
 from cadelac.control.delan_kernel import _tril_layout, kernel_source, load_kernel
 from cadelac.dynamics import ContextualDeLaN, ModelConfig
 from cadelac.dynamics.casadi_export import (
@@ -115,8 +115,7 @@ def test_compiled_mpc_with_the_kernels_matches_the_sx_model(
     res = export_residual(ContextualDeLaN(ModelConfig()))
     z = np.random.default_rng(0).normal(size=10)
     ctrls = {
-        kind: make_controller(
-            "cadelac",
+        kind: cadelac_mpc(
             settings=MPCSettings(
                 build=opts,
                 residual_weights=weights,  # type: ignore[arg-type]

@@ -5,15 +5,13 @@ from __future__ import annotations
 import numpy as np
 from mpc_test_support import plant_step
 
-from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, ekf_mpc
 from cadelac.robot import NominalModel, get_robot
 
 
 def test_ekf_mpc_estimates_a_constant_ee_force() -> None:
     nominal = NominalModel(get_robot("panda"))
-    ctrl = make_controller(
-        "ekf", settings=MPCSettings(build=BuildOptions(compile=False)), nominal=nominal
-    )
+    ctrl = ekf_mpc(settings=MPCSettings(build=BuildOptions(compile=False)), nominal=nominal)
     assert isinstance(ctrl, EKFMPCController)
     force = np.array([5.0, -8.0, -20.0])  # [N], e.g. a 2 kg load plus a push
     q0 = nominal.spec.q_home.copy()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, cadelac_mpc
 from cadelac.control.residual import random_delan_residual
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, get_robot
@@ -23,7 +23,7 @@ def test_frozen_and_exact_residual_sensitivities_give_the_same_torques() -> None
         "once": MPCSettings(build=vm),  # the default: once per step
     }
     ctrls = {
-        name: make_controller("cadelac", settings=s, nominal=nominal, residual=residual)
+        name: cadelac_mpc(settings=s, nominal=nominal, residual=residual)
         for name, s in modes.items()
     }
     exact = ctrls["exact"]

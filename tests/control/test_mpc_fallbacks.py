@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, nominal_mpc
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, get_robot
 
@@ -16,9 +16,7 @@ def nominal() -> NominalModel:
 
 
 def _ctrl(nominal: NominalModel) -> MPCController:
-    ctrl = make_controller(
-        "nominal", settings=MPCSettings(build=BuildOptions(compile=False)), nominal=nominal
-    )
+    ctrl = nominal_mpc(settings=MPCSettings(build=BuildOptions(compile=False)), nominal=nominal)
     assert isinstance(ctrl, MPCController)
     return ctrl
 

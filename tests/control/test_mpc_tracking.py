@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mpc_test_support import plant_step, sine_reference
 
-from cadelac.control import BuildOptions, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCSettings, nominal_mpc
 from cadelac.robot import NominalModel, get_robot
 
 VM = BuildOptions(compile=False)
@@ -16,9 +16,7 @@ AMPLITUDE = np.array([0.5, 0.3, 0.5, 0.4, 0.8, 0.5, 0.8])
 
 def _rollout(torque_cost: str, steps: int = 75) -> tuple[np.ndarray, list[str], float]:
     nominal = NominalModel(get_robot("panda"))
-    ctrl = make_controller(
-        "nominal", settings=MPCSettings(build=VM, torque_cost=torque_cost), nominal=nominal
-    )
+    ctrl = nominal_mpc(settings=MPCSettings(build=VM, torque_cost=torque_cost), nominal=nominal)
     q0 = nominal.spec.q_home.copy()
     q, qd = q0.copy(), np.zeros(7)
     ctrl.reset(q, qd)

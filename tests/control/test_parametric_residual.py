@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, MPCController, MPCSettings, cadelac_mpc
 from cadelac.control.arm_ode import ArmODE
 from cadelac.control.residual import ResidualFunctions
 from cadelac.control.settings import ResidualSensitivity, ResidualWeights
@@ -98,8 +98,7 @@ def test_parametric_and_constant_controllers_give_the_same_torques(
 ) -> None:
     ex = export_residual(_model(2))
     ctrls = {
-        w: make_controller(
-            "cadelac",
+        w: cadelac_mpc(
             settings=MPCSettings(
                 build=VM,
                 residual_sensitivity=sensitivity,
@@ -140,19 +139,19 @@ def test_a_retrained_model_of_the_same_architecture_hits_the_cache(
 ) -> None:
     cfg = ModelConfig(nz=3, hidden=(6,))  # small: cheap to compile
     settings = MPCSettings(build=BuildOptions(flags=("-O0",), cache_dir=tmp_path))
-    first = make_controller(
-        "cadelac", settings=settings, nominal=nominal, residual=export_residual(_model(4, cfg))
+    first = cadelac_mpc(
+        settings=settings, nominal=nominal, residual=export_residual(_model(4, cfg))
     )
     assert isinstance(first, MPCController) and not first.build_info.cached
     other = export_residual(_model(5, cfg))
     t0 = time.perf_counter()
-    second = make_controller("cadelac", settings=settings, nominal=nominal, residual=other)
+    second = cadelac_mpc(settings=settings, nominal=nominal, residual=other)
     assert isinstance(second, MPCController)
     assert second.build_info.cached and time.perf_counter() - t0 < 2.0
     assert second.build_info.path == first.build_info.path
     assert len(list(tmp_path.glob("mpc_*.so"))) == 1  # (plus the DeLaN kernel library)
     # The cached library evaluates the *new* weights: same torques as the VM on them.
-    vm = make_controller("cadelac", settings=MPCSettings(build=VM), nominal=nominal, residual=other)
+    vm = cadelac_mpc(settings=MPCSettings(build=VM), nominal=nominal, residual=other)
     z = np.array([0.5, -1.0, 0.2])
     q0 = nominal.spec.q_home.copy()
     t = np.arange(13)[:, None] * 0.02
@@ -165,7 +164,7 @@ def test_a_retrained_model_of_the_same_architecture_hits_the_cache(
     assert np.abs(np.asarray(taus["first"]) - np.asarray(taus["vm"])).max() > 1e-3
     # The constant form still keys on the weights.
     const = MPCSettings(build=settings.build, residual_weights="constant")
-    c1 = make_controller("cadelac", settings=const, nominal=nominal, residual=other)
+    c1 = cadelac_mpc(settings=const, nominal=nominal, residual=other)
     assert isinstance(c1, MPCController) and not c1.build_info.cached
     assert c1.build_info.path != first.build_info.path
 

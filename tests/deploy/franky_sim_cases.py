@@ -19,7 +19,7 @@ from cadelac.deploy.robots import make_robot, parse_robot_url
 from cadelac.robot import NominalModel, get_robot
 from cadelac.trajectories.sampled import SplineReference
 
-FAKE = "cadelac.deploy.fakes:fake"
+FAKE = "fakes:fake"
 LOOP = LoopConfig(approach_min_time=1.0, settle_time=0.3)
 # A trained CaDeLaC: settle long enough (25 MPC samples) for its context history (15) to
 # fill before tracking starts, so the whole reference runs with the learned model (the

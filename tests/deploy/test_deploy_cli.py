@@ -29,8 +29,13 @@ def test_cli_errors_are_one_line() -> None:
 
 
 def test_cli_policy_options() -> None:
-    from cadelac_cli.deploy import _options
+    """``--option`` has the grammar of ``--set`` (:func:`cadelac.config.parse_sets`): YAML
+    values, and a dotted key is the nested mapping."""
+    from cadelac.config import parse_sets
 
-    assert _options(["a=1", "b=[1, 2]", "c=x"]) == {"a": 1, "b": [1, 2], "c": "x"}
+    assert parse_sets(["a=1", "b=[1, 2]", "c=x"], "--option") == {"a": 1, "b": [1, 2], "c": "x"}
+    assert parse_sets(["mpc.qp_mode=robust"], "--option") == parse_sets(
+        ["mpc={qp_mode: robust}"], "--option"
+    )
     r = CliRunner().invoke(app, ["deploy", "--dry-run", "-o", "novalue"])
     assert r.exit_code == 2 and "KEY=VALUE" in r.output

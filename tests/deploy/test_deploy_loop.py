@@ -39,9 +39,7 @@ def _run(
 ) -> tuple[LoopResult, MockRobot]:
     robot = robot or MockRobot(SPEC, config.safety, nominal=NOMINAL)
     # The mock arm is the rigid-body model (no rotor inertia): so is the policy's nominal.
-    spec = PolicySpec(
-        "fake", "panda", factory="cadelac.deploy.fakes:fake", options=options or {}, world="ideal"
-    )
+    spec = PolicySpec("fake", "panda", factory="fakes:fake", options=options or {}, world="ideal")
     ff = make_feedforward(mode, spec, 7)
     ff.start(ref.evaluate(np.zeros(1))[0][0])
     try:
@@ -161,7 +159,7 @@ def test_payload_events_reach_the_backend(tmp_path: Path) -> None:
     ref = load_reference("pick-place", SPEC, duration=5.5)
     got: list[float] = []
     robot = MockRobot(SPEC, nominal=NOMINAL)
-    spec = PolicySpec("fake", "panda", factory="cadelac.deploy.fakes:fake")
+    spec = PolicySpec("fake", "panda", factory="fakes:fake")
     ff = make_feedforward("inline", spec, 7)
     ff.start(SPEC.q_home)
     with robot:

@@ -24,7 +24,7 @@ from cadelac_cli.main import app
 
 SPEC = get_robot("panda")
 NOMINAL = NominalModel(SPEC)
-FAKE = "cadelac.deploy.fakes:fake"
+FAKE = "fakes:fake"
 FAST = LoopConfig(approach_min_time=0.2, settle_time=0.1)
 
 

@@ -17,7 +17,7 @@ from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 
 FAST = LoopConfig(approach_min_time=0.2, settle_time=0.2)
-FAKE = "cadelac.deploy.fakes:fake"
+FAKE = "fakes:fake"
 
 
 def _cfg(**kw: object) -> DeployConfig:

@@ -34,7 +34,7 @@ def _periods(mode: str, options: dict[str, Any]) -> tuple[np.ndarray, Any]:
     # A generous watchdog: here the policy is slow on purpose.
     safety = SafetyConfig(stale_after=0.3, decay_time=0.2)
     cfg = LoopConfig(approach_min_time=0.1, settle_time=0.2, safety=safety)
-    spec = PolicySpec("fake", "panda", factory="cadelac.deploy.fakes:fake", options=options)
+    spec = PolicySpec("fake", "panda", factory="fakes:fake", options=options)
     ff = make_feedforward(mode, spec, 7)
     ff.start(SPEC.q_home)
     robot = SimRobot(SPEC, safety, realtime=True)
@@ -81,7 +81,7 @@ def test_policy_failure_at_start_is_reported() -> None:
 
 
 def test_thread_transport_round_trip() -> None:
-    spec = PolicySpec("fake", "panda", factory="cadelac.deploy.fakes:fake")
+    spec = PolicySpec("fake", "panda", factory="fakes:fake")
     ff = make_feedforward("thread", spec, 7)
     ff.start(SPEC.q_home)
     try:

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from cadelac.deploy.law import PAPER_KD, PAPER_KP
 from cadelac.deploy.robots.base import JointCommand, Robot, RobotError, RobotState
 from cadelac.deploy.safety import SafetyConfig
+from cadelac.policies.law import PAPER_KD, PAPER_KP
 from cadelac.robot.spec import RobotSpec
 
 

@@ -1,4 +1,5 @@
-"""The hardware control law of the paper (Sec. IV-B), shared by every robot backend.
+"""The hardware control law of the paper (Sec. IV-B): the simulated evaluation's ``robot``
+mode and every deploy backend call this one function.
 
 At 1 kHz the robot is commanded
 

@@ -15,13 +15,16 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from cadelac import scenarios as scn
 from cadelac.collect.config import CollectConfig
 from cadelac.collect.runner import env_payload, episode_seed
 from cadelac.errors import ConfigError
-from cadelac.evaluate import ScenarioConfig, available_scenarios, make_episodes
-from cadelac.evaluate import scenarios as scn
 from cadelac.evaluate.runner import EvalConfig
 from cadelac.robot import NO_PAYLOAD, NominalModel, Payload, RobotSpec
+from cadelac.scenarios import ScenarioConfig, available_scenarios, make_episodes
+from cadelac.scenarios import chirp as chirp_module
+from cadelac.scenarios import lemniscate as lemniscate_module
+from cadelac.scenarios import pick_place as pick_place_module
 from cadelac.sim.pendulum import PendulumPayload
 from cadelac.trajectories.excitation import ExcitationConfig
 
@@ -91,12 +94,12 @@ def test_chirp_is_a_function_of_the_seed(panda_spec: RobotSpec) -> None:
     cfg = ScenarioConfig(envs=3, trajs=2, seed=11, duration=2.0)
     t = np.linspace(0.0, 2.0, 41)
     # The factory itself (not the cache) twice: equal draws and equal references.
-    a, b = scn.chirp(panda_spec, cfg), scn.chirp(panda_spec, cfg)
+    a, b = chirp_module.chirp(panda_spec, cfg), chirp_module.chirp(panda_spec, cfg)
     for x, y in zip(a, b, strict=True):
         assert (x.payload, x.seed, x.duration) == (y.payload, y.seed, 2.0)
         for u, v in zip(x.reference.evaluate(t), y.reference.evaluate(t), strict=True):
             np.testing.assert_array_equal(u, v)
-    other = scn.chirp(panda_spec, ScenarioConfig(envs=3, trajs=2, seed=12, duration=2.0))
+    other = chirp_module.chirp(panda_spec, ScenarioConfig(envs=3, trajs=2, seed=12, duration=2.0))
     assert {e.payload for e in other}.isdisjoint({e.payload for e in a})
 
 
@@ -122,7 +125,7 @@ def lemniscate_eps(panda_spec: RobotSpec) -> list[scn.EpisodeSpec]:
 
 def test_lemniscate_episodes_and_payloads(lemniscate_eps: list[scn.EpisodeSpec]) -> None:
     assert [e.payload for e in lemniscate_eps] == [
-        Payload(m, scn.LEMNISCATE_COM) for m in (0.3, 1.3, 2.3)
+        Payload(m, lemniscate_module.LEMNISCATE_COM) for m in (0.3, 1.3, 2.3)
     ]
     assert len({id(e.reference) for e in lemniscate_eps}) == 1  # one IK solve, three loads
     assert all(e.duration == 3.0 for e in lemniscate_eps)
@@ -137,7 +140,7 @@ def test_lemniscate_default_duration_is_three_periods_after_the_ramp(
     monkeypatch.setattr(
         ik, "solve_ik_path", lambda nom, p, rot, q0, **kw: np.tile(q0, (p.shape[0], 1))
     )
-    eps = scn.lemniscate(panda_spec, ScenarioConfig())
+    eps = lemniscate_module.lemniscate(panda_spec, ScenarioConfig())
     assert eps[0].duration == pytest.approx(3.0 / 0.7 + 1.0)
 
 
@@ -145,10 +148,10 @@ def test_lemniscate_follows_paper_eq9(
     lemniscate_eps: list[scn.EpisodeSpec], panda_nominal: NominalModel
 ) -> None:
     ref = lemniscate_eps[0].reference
-    home = np.array(scn.LEMNISCATE_Q0)
+    home = np.array(lemniscate_module.LEMNISCATE_Q0)
     pose0 = panda_nominal.ee_pose(home)
     # Off the 10 ms IK knots too: the spline between them must stay on the curve.
-    t = np.arange(scn.LEMNISCATE_RAMP, 3.0, 0.0037)
+    t = np.arange(lemniscate_module.LEMNISCATE_RAMP, 3.0, 0.0037)
     q, _, _ = ref.evaluate(t)
     w = 2 * np.pi * 0.7
     expected = pose0.position + np.stack(
@@ -172,7 +175,9 @@ def test_lemniscate_stays_within_the_training_speed_bound(
 ) -> None:
     # After the ramp-in the joint references stay within the 2 rad/s the data covers
     # (panda_spec.qd_max, the paper's data-collection bound), with joint 7 at rest.
-    t = np.arange(scn.LEMNISCATE_RAMP, 3.0, 0.001)  # the fixture's 3 s: ~3 figure-eight halves
+    t = np.arange(
+        lemniscate_module.LEMNISCATE_RAMP, 3.0, 0.001
+    )  # the fixture's 3 s: ~3 figure-eight halves
     _, qd, _ = lemniscate_eps[0].reference.evaluate(t)
     peaks = np.abs(qd).max(axis=0)
     assert np.all(peaks <= panda_spec.qd_limit), peaks
@@ -235,7 +240,9 @@ def test_pick_place_reference_rests_during_waits(
         # At the documented pose, orientation held.
         pose = panda_nominal.ee_pose(q[0])
         np.testing.assert_allclose(
-            pose.position, pose0.position + np.asarray(scn._PICK_PLACE_POINTS[name]), atol=1e-4
+            pose.position,
+            pose0.position + np.asarray(pick_place_module.PICK_PLACE_POINTS[name]),
+            atol=1e-4,
         )
         assert np.linalg.norm(pin.log3(pose0.rotation.T @ pose.rotation)) < 1e-4
     t = np.arange(0.0, 26.0, 0.01)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from cadelac.deploy.law import PAPER_KD, PAPER_KP, hardware_torque
+from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.robot import NominalModel, get_robot
 
 

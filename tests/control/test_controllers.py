@@ -1,5 +1,5 @@
-"""The registry builds every controller; CaDeLaC with a zero residual and the oracle with no
-payload act exactly like the nominal MPC."""
+"""One builder per controller; CaDeLaC with a zero residual and the oracle with no payload
+act exactly like the nominal MPC."""
 
 from __future__ import annotations
 
@@ -8,9 +8,13 @@ import pytest
 
 from cadelac.control import (
     BuildOptions,
+    EKFMPCController,
+    MPCController,
     MPCSettings,
-    available_controllers,
-    make_controller,
+    cadelac_mpc,
+    ekf_mpc,
+    nominal_mpc,
+    oracle_mpc,
     zero_residual,
 )
 from cadelac.errors import ConfigError
@@ -24,8 +28,11 @@ def nominal() -> NominalModel:
     return NominalModel(get_robot("panda"))
 
 
-def test_registry_names() -> None:
-    assert available_controllers() == ["cadelac", "ekf", "nominal", "oracle"]
+def test_builders_name_their_controllers(nominal: NominalModel) -> None:
+    assert nominal_mpc(nominal, SETTINGS).name == "nominal"
+    assert oracle_mpc(nominal, settings=SETTINGS).name == "oracle"
+    ekf = ekf_mpc(nominal, SETTINGS)
+    assert isinstance(ekf, EKFMPCController) and ekf.name == "ekf"
 
 
 def test_equivalent_controllers_give_the_same_torque(nominal: NominalModel) -> None:
@@ -33,18 +40,10 @@ def test_equivalent_controllers_give_the_same_torque(nominal: NominalModel) -> N
     t = np.arange(13)[:, None] * 0.02
     q_ref = q0 + 0.1 * np.sin(2 * t)
     qd_ref = 0.2 * np.cos(2 * t) * np.ones(7)
-    ctrls = {
-        "nominal": (make_controller("nominal", settings=SETTINGS, nominal=nominal), {}),
-        "oracle": (
-            make_controller("oracle", settings=SETTINGS, nominal=nominal, payload=Payload()),
-            {},
-        ),
-        "cadelac": (
-            make_controller(
-                "cadelac", settings=SETTINGS, nominal=nominal, residual=zero_residual()
-            ),
-            {"z": np.zeros(10)},
-        ),
+    ctrls: dict[str, tuple[MPCController, dict[str, np.ndarray]]] = {
+        "nominal": (nominal_mpc(nominal, SETTINGS), {}),
+        "oracle": (oracle_mpc(nominal, Payload(), SETTINGS), {}),
+        "cadelac": (cadelac_mpc(nominal, zero_residual(), SETTINGS), {"z": np.zeros(10)}),
     }
     taus = {}
     for name, (c, ctx) in ctrls.items():
@@ -56,9 +55,7 @@ def test_equivalent_controllers_give_the_same_torque(nominal: NominalModel) -> N
 
 
 def test_oracle_payload_changes_the_plan(nominal: NominalModel) -> None:
-    ctrl = make_controller(
-        "oracle", settings=SETTINGS, nominal=nominal, payload=Payload(3.0, (0, 0, 0.1))
-    )
+    ctrl = oracle_mpc(nominal, Payload(3.0, (0, 0, 0.1)), SETTINGS)
     q0 = nominal.spec.q_home.copy()
     ctrl.reset(q0, np.zeros(7))
     hold = (np.tile(q0, (13, 1)), np.zeros((13, 7)))
@@ -68,14 +65,11 @@ def test_oracle_payload_changes_the_plan(nominal: NominalModel) -> None:
     )
 
 
-def test_factory_rejects_bad_arguments(nominal: NominalModel) -> None:
-    with pytest.raises(ConfigError):
-        make_controller("mystery", nominal=nominal)
-    with pytest.raises(ConfigError):
-        make_controller("cadelac", settings=SETTINGS, nominal=nominal)
-    with pytest.raises(ConfigError):
-        make_controller("nominal", settings=SETTINGS, nominal=nominal, payload=Payload(1.0))
-    ekf = make_controller("ekf", settings=SETTINGS, nominal=nominal)
+def test_builders_reject_bad_arguments(nominal: NominalModel) -> None:
+    with pytest.raises(ConfigError, match="needs residual"):
+        cadelac_mpc(nominal, None, SETTINGS)
+    # The context belongs to the model: the nominal MPC refuses one.
     hold = (np.tile(nominal.spec.q_home, (13, 1)), np.zeros((13, 7)))
+    ctrl = nominal_mpc(nominal, SETTINGS)
     with pytest.raises(ConfigError):
-        ekf.step(nominal.spec.q_home, np.zeros(7), *hold, tau_ext=np.zeros(7))
+        ctrl.step(nominal.spec.q_home, np.zeros(7), *hold, z=np.zeros(10))

@@ -1,7 +1,8 @@
-"""Test doubles of the :class:`~cadelac.evaluate.policy.Policy` interface for deploy tests.
+"""Test doubles of the :class:`~cadelac.policies.Policy` interface for deploy tests.
 
-Build them by factory string (``PolicySpec(factory="cadelac.deploy.fakes:slow")``) so that a
-spawned feed-forward process can construct them too. Every fake's feed-forward is the
+Build them by factory string (``PolicySpec(factory="fakes:fake")``: this directory is on
+``sys.path`` under pytest, and a spawned process inherits it) so that a spawned
+feed-forward process can construct them too. Every fake's feed-forward is the
 nominal inverse dynamics at the measured state, ``tau = RNEA(q, qd, qdd_ref_0)`` (evaluated
 at the reference instead, gravity's negative stiffness on the shoulder would beat the law's
 small Kp between the 50 Hz updates), so with the law's PD gains the arm tracks; the
@@ -22,18 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from cadelac.evaluate.policy import PolicyContext, PolicyStep
-from cadelac.robot.payload import Payload
+from cadelac.policies import Policy, PolicyContext, PolicyStep
 
 
-class FakePolicy:
+class FakePolicy(Policy):
     """Inverse-dynamics feed-forward with scripted misbehaviour (see the module docstring)."""
 
     name = "fake"
     OPTIONS = ("delay", "busy", "hang_after", "scale", "nan_after")
 
     def __init__(self, context: PolicyContext) -> None:
-        self.nominal = context.nominal
+        super().__init__(context)
         opts: dict[str, Any] = dict(context.options or {})
         self.delay = float(opts.get("delay", 0.0))
         self.busy = float(opts.get("busy", 0.0))
@@ -42,9 +42,6 @@ class FakePolicy:
         self.scale = float(opts.get("scale", 1.0))
         self.calls = 0
         self._never = threading.Event()
-
-    def reset(self, q: np.ndarray, qd: np.ndarray) -> None:
-        pass
 
     def act(
         self,
@@ -71,15 +68,9 @@ class FakePolicy:
         ms = (time.perf_counter() - t0) * 1e3
         return PolicyStep(tau, ms, ms)
 
-    def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return np.zeros(self.nominal.nq)
-
-    def set_true_payload(self, payload: Payload) -> None:
-        pass
-
 
 def fake(context: PolicyContext) -> FakePolicy:
-    """Factory for ``PolicySpec(factory="cadelac.deploy.fakes:fake", options={...})``."""
+    """Factory for ``PolicySpec(factory="fakes:fake", options={...})``."""
     return FakePolicy(context)
 
 

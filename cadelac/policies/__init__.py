@@ -1,0 +1,41 @@
+"""Controllers in closed loop: one :class:`Policy` base class, one class per controller, one
+registry, and the hardware law; used by both ``cadelac eval`` and ``cadelac deploy``.
+
+    from cadelac.policies import PolicyContext, make_policy
+    policy = make_policy("nominal", PolicyContext(nominal, dt=0.02, horizon=12))
+    policy.reset(q, qd)
+    step = policy.act(q, qd, q_ref, qd_ref, qdd_ref, tau_prev)   # refs: (N + 1, nq)
+
+Registered: ``nominal``, ``ekf``, ``oracle``, ``cadelac`` (the MPCs of
+:mod:`cadelac.control`) and ``lqr`` (the data-collection LQR).
+"""
+
+from cadelac.policies import cadelac as _cadelac  # noqa: F401  (each module registers its class)
+from cadelac.policies import ekf as _ekf  # noqa: F401
+from cadelac.policies import lqr as _lqr  # noqa: F401
+from cadelac.policies import nominal as _nominal  # noqa: F401
+from cadelac.policies import oracle as _oracle  # noqa: F401
+from cadelac.policies.base import Policy, PolicyContext, PolicyStep, check_option_names
+from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
+from cadelac.policies.registry import (
+    available_policies,
+    check_policy_options,
+    make_policy,
+    policy_class,
+    register_policy,
+)
+
+__all__ = [
+    "PAPER_KD",
+    "PAPER_KP",
+    "Policy",
+    "PolicyContext",
+    "PolicyStep",
+    "available_policies",
+    "check_option_names",
+    "check_policy_options",
+    "hardware_torque",
+    "make_policy",
+    "policy_class",
+    "register_policy",
+]

@@ -1,0 +1,122 @@
+"""``cadelac``: the MPC on nominal + the context-aware residual DeLaN of a trained run.
+
+At every step the residual history ``(q, qd, tau - tau_nom)`` of the last ``n_h`` samples
+is encoded into the context ``z_k`` (low-passed at ``z_cutoff_hz``,
+:class:`~cadelac.online.context.ContextEstimator`) and held over the horizon of the model
+``(H + H~(q, z)) qdd = tau - c - g - c~(q, qd, z) - g~(q, z)``. The residual it predicts is
+``H~ qdd + c~ + g~`` at the ``z_k`` used for that step, exactly as the MPC uses it
+(projection and inertia scale included).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from cadelac.config import coerce
+from cadelac.control.controllers import cadelac_mpc, nominal_mpc
+from cadelac.control.mpc import MPCController, MPCStepResult
+from cadelac.control.prediction_models import ResidualPrediction
+from cadelac.errors import ConfigError
+from cadelac.policies.base import PolicyContext
+from cadelac.policies.mpc import MPCPolicy
+from cadelac.policies.registry import register_policy
+
+Z_CUTOFF_HZ = 2.0
+"""Default cut-off of the context's first-order low-pass [Hz]."""
+
+
+@register_policy("cadelac")
+class CaDeLaCPolicy(MPCPolicy):
+    """Needs a trained run (``PolicyContext.run_dir``); options ``mpc`` and ``z_cutoff_hz``.
+
+    Until the history holds ``n_h`` measured samples the encoder would see padding it was
+    never trained on, and a context from it can ask for absurd residual torques (seen:
+    -45 N·m on joint 7 at rest). The policy therefore starts as the nominal MPC ("no
+    evidence, no residual") and switches once the window is full.
+    """
+
+    name = "cadelac"
+    OPTIONS: ClassVar[tuple[str, ...]] = ("mpc", "z_cutoff_hz")
+    NEEDS_RUN = True
+    controller: MPCController
+
+    @classmethod
+    def check_options(cls, options: Mapping[str, Any], *, dt: float, horizon: int) -> None:
+        """``mpc`` as for every MPC policy; ``z_cutoff_hz`` finite, in (0, 1 / (2 dt)] (the
+        context's low-pass below the MPC's Nyquist rate)."""
+        super().check_options(options, dt=dt, horizon=horizon)
+        if "z_cutoff_hz" in options:
+            nyquist = 0.5 / dt
+            x = coerce(options["z_cutoff_hz"], float, "--option z_cutoff_hz")
+            if not 0.0 < x <= nyquist:
+                raise ConfigError(f"--option z_cutoff_hz must be in (0, {nyquist:g}] Hz, got {x:g}")
+
+    def __init__(self, context: PolicyContext) -> None:
+        if context.run_dir is None:
+            raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
+        super().__init__(context)
+        import torch
+
+        from cadelac.dynamics.casadi_export import export_residual
+        from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
+        from cadelac.online.context import ContextEstimator
+
+        # One sequence per step: extra intra-op threads only add wake-up latency.
+        torch.set_num_threads(1)
+        model = load_model(Path(context.run_dir))
+        runtime = ContextEncoderRuntime(model)
+        options = dict(context.options or {})
+        self.estimator = ContextEstimator(
+            self.nominal,
+            runtime.encode,
+            runtime.n_history,
+            runtime.nz,
+            context.dt,
+            float(options.get("z_cutoff_hz", Z_CUTOFF_HZ)),
+        )
+        self._z = np.zeros(runtime.nz)
+        self.controller = cadelac_mpc(self.nominal, export_residual(model), self.settings)
+        prediction = self.controller.model
+        assert isinstance(prediction, ResidualPrediction)
+        self._residual = prediction.residual_torque_function()
+        self._warmup = nominal_mpc(self.nominal, self.settings)
+        self._warm = False
+
+    @property
+    def warmup_steps(self) -> int:
+        # The encoder runs first once the history holds a residual (torch initialises its
+        # kernels then), and the residual MPC only once the history is full.
+        return self.estimator.history.n + 2
+
+    def reset(self, q: np.ndarray, qd: np.ndarray) -> None:
+        self.controller.reset(q, qd)
+        self.estimator.reset()
+        self._warmup.reset(q, qd)
+        self._warm = False
+
+    def _observe(self, q: np.ndarray, qd: np.ndarray, tau_prev: np.ndarray | None) -> None:
+        self._z = self.estimator.update(q, qd, tau_prev)
+
+    def _solve(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        qdd_ref: np.ndarray,
+    ) -> MPCStepResult:
+        if not self._warm and self.estimator.history.full:
+            self._warm = True
+            self.controller.reset(q, qd)
+        if not self._warm:
+            return self._warmup.step(q, qd, q_ref, qd_ref, qdd_ref=qdd_ref)
+        return self.controller.step(q, qd, q_ref, qd_ref, z=self._z, qdd_ref=qdd_ref)
+
+    def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        if not self._warm:
+            return np.zeros(self.nominal.nq)  # the nominal MPC was in charge
+        return np.asarray(self._residual(q, qd, qdd, self._z)).ravel()
