@@ -36,7 +36,13 @@ from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.io.dataset import DatasetAttrs, EpisodeRecord, open_dataset, write_log
 from cadelac.io.rundir import write_error
-from cadelac.policies import PolicyContext, available_policies, make_policy, policy_class
+from cadelac.policies import (
+    PolicyContext,
+    available_policies,
+    check_policy_options,
+    make_policy,
+    policy_class,
+)
 from cadelac.procs import (
     WorkerDiedError,
     deferred_interrupts,
@@ -78,6 +84,9 @@ class EvalConfig:
         if self.mode not in ("direct", "robot"):
             raise ConfigError(f"mode must be 'direct' or 'robot', got {self.mode!r}")
         # Fail before any directory or episode is made (the policy would, much later).
+        check_policy_options(
+            self.controller, self.options, dt=self.sim.control_dt, horizon=self.horizon
+        )
         if policy_class(self.controller).NEEDS_RUN and not self.run_dir:
             raise ConfigError(f"the {self.controller} controller needs --run DIR (a trained run)")
         if self.run_dir and not Path(self.run_dir).exists():

@@ -16,7 +16,7 @@ from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.io.dataset import open_dataset
 from cadelac.results import RESULTS_FILE
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "eval_results.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "eval_results.md"
 SMALL = ScenarioConfig(envs=2, trajs=2, seed=3, duration=0.6)
 
 
