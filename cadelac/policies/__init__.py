@@ -7,14 +7,10 @@ registry, and the hardware law; used by both ``cadelac eval`` and ``cadelac depl
     step = policy.act(q, qd, q_ref, qd_ref, qdd_ref, tau_prev)   # refs: (N + 1, nq)
 
 Registered: ``nominal``, ``ekf``, ``oracle``, ``cadelac`` (the MPCs of
-:mod:`cadelac.control`) and ``lqr`` (the data-collection LQR).
+:mod:`cadelac.control`) and ``lqr`` (the data-collection LQR), one module each, loaded at
+the registry's first lookup.
 """
 
-from cadelac.policies import cadelac as _cadelac  # noqa: F401  (each module registers its class)
-from cadelac.policies import ekf as _ekf  # noqa: F401
-from cadelac.policies import lqr as _lqr  # noqa: F401
-from cadelac.policies import nominal as _nominal  # noqa: F401
-from cadelac.policies import oracle as _oracle  # noqa: F401
 from cadelac.policies.base import Policy, PolicyContext, PolicyStep, check_option_names
 from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.policies.registry import (

@@ -2,10 +2,15 @@
 
 ``register_policy("name")`` on a :class:`~cadelac.policies.base.Policy` subclass adds it;
 :func:`make_policy` checks the options (:func:`check_policy_options`) and builds it.
+
+The built-in policies (:data:`BUILTIN`) register themselves when their module is imported,
+which the first lookup does: importing :mod:`cadelac.policies` (for the hardware law, say)
+does not load the MPC and CasADi.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
@@ -14,6 +19,24 @@ from cadelac.policies.base import Policy, PolicyContext, check_option_names
 
 P = TypeVar("P", bound=type[Policy])
 _POLICIES: dict[str, type[Policy]] = {}
+
+BUILTIN = (
+    "cadelac.policies.nominal",
+    "cadelac.policies.ekf",
+    "cadelac.policies.oracle",
+    "cadelac.policies.cadelac",
+    "cadelac.policies.lqr",
+)
+"""Modules of the policies that ship with the package."""
+_loaded = False
+
+
+def _load_builtins() -> None:
+    global _loaded
+    if not _loaded:
+        for module in BUILTIN:
+            importlib.import_module(module)
+        _loaded = True
 
 
 def register_policy(name: str) -> Callable[[P], P]:
@@ -29,6 +52,7 @@ def register_policy(name: str) -> Callable[[P], P]:
 
 
 def available_policies() -> list[str]:
+    _load_builtins()
     return sorted(_POLICIES)
 
 
@@ -38,6 +62,7 @@ def policy_class(name: str) -> type[Policy]:
     Raises:
         ConfigError: an unknown name, with the registered ones.
     """
+    _load_builtins()
     try:
         return _POLICIES[name]
     except KeyError:
