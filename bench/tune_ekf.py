@@ -36,7 +36,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, ekf_mpc
 from cadelac.control.ekf import ExternalForceEKF
 from cadelac.control.settings import EKFSettings
 from cadelac.io import EpisodeRecord, open_dataset
@@ -105,7 +105,7 @@ def main() -> None:
         attrs = ds.attrs
     spec = get_robot(attrs.robot)
     nominal = NominalModel.for_world(spec, attrs.world)
-    ctrl = make_controller("ekf", spec, settings=MPCSettings(build=BuildOptions()), nominal=nominal)
+    ctrl = ekf_mpc(nominal, MPCSettings(build=BuildOptions()))
     assert isinstance(ctrl, EKFMPCController)
     mpc = ctrl.mpc
     episodes = training_episodes(args.data, args.episodes)

@@ -26,7 +26,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from cadelac.closed_loop.divergence import DivergenceCheck
-from cadelac.hardware_law import hardware_torque
+from cadelac.policies.law import hardware_torque
 from cadelac.sim.world import ArmSim, Measurement
 
 Control = Callable[[int, Measurement, "np.ndarray | None"], np.ndarray]
@@ -65,7 +65,7 @@ class HardwareLaw:
     the arm receives ``clip(u_k + Kp (q_ref - q) + Kd (qd_ref - qd), ±tau_max)`` [N·m] with
     the reference at that instant and the true (noise-free) state; the simulator has no
     internal gravity compensation, so nothing is subtracted (``g_nom=None`` in
-    :func:`~cadelac.hardware_law.hardware_torque`). The logged torque is the mean command
+    :func:`~cadelac.policies.law.hardware_torque`). The logged torque is the mean command
     over the period and ``qdd_true`` the acceleration of its first physics step.
 
     Args:

@@ -1,4 +1,4 @@
-"""Closed-loop rollouts of a :class:`~cadelac.evaluate.policy.Policy` in the simulator.
+"""Closed-loop rollouts of a :class:`~cadelac.policies.Policy` in the simulator.
 
 Two execution modes:
 
@@ -37,11 +37,10 @@ from cadelac.closed_loop import (
 )
 from cadelac.closed_loop.loop import Actuate
 from cadelac.config import bounded, check_fields
-from cadelac.evaluate.policy import Policy
-from cadelac.evaluate.scenarios import EpisodeSpec
-from cadelac.hardware_law import PAPER_KD, PAPER_KP
 from cadelac.io import EpisodeRecord
+from cadelac.policies import PAPER_KD, PAPER_KP, Policy
 from cadelac.robot.nominal import NominalModel
+from cadelac.scenarios import EpisodeSpec
 from cadelac.sim.pendulum import rigid_equivalent
 from cadelac.sim.world import ArmSim, Measurement
 

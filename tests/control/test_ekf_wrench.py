@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from mpc_test_support import plant_step
 
-from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, make_controller
+from cadelac.control import BuildOptions, EKFMPCController, MPCSettings, ekf_mpc
 from cadelac.control.settings import EKFSettings
 from cadelac.robot import NominalModel, Payload, get_robot
 
@@ -22,12 +22,7 @@ def _hold(settings: EKFSettings, steps: int) -> tuple[np.ndarray, np.ndarray, np
     nominal = NominalModel(get_robot("panda"))
     payload = Payload(2.0, (0.1, 0.0, 0.05))
     plant = nominal.with_payload(payload)
-    ctrl = make_controller(
-        "ekf",
-        settings=MPCSettings(build=BuildOptions(compile=False)),
-        nominal=nominal,
-        ekf_settings=settings,
-    )
+    ctrl = ekf_mpc(nominal, MPCSettings(build=BuildOptions(compile=False)), settings)
     assert isinstance(ctrl, EKFMPCController)
     q0 = nominal.spec.q_home.copy()
     q, qd = q0.copy(), np.zeros(7)
