@@ -46,7 +46,7 @@ def _residual(seed: int) -> tuple[Any, str]:
     try:
         import torch
 
-        from cadelac.dynamics.casadi_export import export_residual
+        from cadelac.dynamics.export import export_residual
         from cadelac.dynamics.model import ContextualDeLaN, ModelConfig
 
         torch.manual_seed(seed)

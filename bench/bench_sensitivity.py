@@ -39,7 +39,7 @@ AMPLITUDE = np.array([0.5, 0.3, 0.5, 0.4, 0.8, 0.5, 0.8])
 def _residual_and_z(run: Path | None, data: Path | None) -> tuple[Any, np.ndarray, str]:
     import torch
 
-    from cadelac.dynamics.casadi_export import export_residual
+    from cadelac.dynamics.export import export_residual
 
     if run is None:
         from cadelac.dynamics.model import ContextualDeLaN, ModelConfig

@@ -8,7 +8,7 @@ baseline and a controller registry.
     out.tau, out.status, out.t_total, out.t_model, out.qp_iterations
 """
 
-from cadelac.control.compiled import FAST_BUILD, BuildInfo, BuildOptions, CompilationError
+from cadelac.codegen.build import FAST_BUILD, BuildInfo, BuildOptions, CompilationError
 from cadelac.control.ekf import ExternalForceEKF, ForceEstimate
 from cadelac.control.ekf_controller import EKFMPCController
 from cadelac.control.mpc import MPCController, MPCStepResult

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from cadelac.control.delan_kernel import DeLaNKernels
+from cadelac.codegen.delan_kernel import DeLaNKernels
 from cadelac.control.residual import ResidualFunctions
 from cadelac.control.symbolic_rnea import flange_projector_expression, rnea_expression
 from cadelac.errors import ConfigError
@@ -278,7 +278,7 @@ class ArmODE:
         the 2 nq inputs), and one for ``qdd``. Why chunks: gcc's time on one straight-line
         function grows faster than its length (register allocation and PRE: 66 s at -O2 for
         the whole 115k-instruction Jacobian, 25 s for a 3-row chunk of 58k), and separate
-        functions compile in parallel (:func:`cadelac.control.compiled.split_functions`).
+        functions compile in parallel (:func:`cadelac.codegen.split.split_functions`).
         Each chunk repeats the forward pass (~15k instructions), which costs little where
         the Jacobian is evaluated once per MPC step (the default stride).
         """
@@ -342,7 +342,7 @@ class ArmODE:
     @property
     def has_kernel_residual(self) -> bool:
         """Whether the residual is a DeLaN the C kernel can evaluate
-        (:mod:`cadelac.control.delan_kernel`)."""
+        (:mod:`cadelac.codegen.delan_kernel`)."""
         return self.residual is not None and self.residual.architecture is not None
 
     def residual_torque_function(self) -> ca.Function:
@@ -369,7 +369,7 @@ class ArmODE:
         self, kernels: DeLaNKernels
     ) -> tuple[ca.Function, ca.Function, ca.Function]:
         """``(inverse_dynamics, residual_jacobian, ode_frozen)`` of a DeLaN residual with its
-        terms and Jacobian from the C kernels (:mod:`cadelac.control.delan_kernel`).
+        terms and Jacobian from the C kernels (:mod:`cadelac.codegen.delan_kernel`).
 
         The nominal part stays SX (straight-line code of ~13k instructions) in
         ``ode_frozen_core``, which takes ``H~``, ``n~`` and ``J~`` as inputs; the MX
@@ -443,10 +443,10 @@ class ArmODE:
         return inv, res_jac, ode_frozen
 
     def build(self, kernel: DeLaNKernels | None = None) -> ODEFunctions:
-        """Build the SX functions (not compiled; see :mod:`cadelac.control.compiled`).
+        """Build the SX functions (not compiled; see :mod:`cadelac.codegen.build`).
 
         Args:
-            kernel: the compiled DeLaN kernels (:func:`cadelac.control.delan_kernel.load_kernel`)
+            kernel: the compiled DeLaN kernels (:func:`cadelac.codegen.delan_kernel.load_kernel`)
                 for a residual with :attr:`has_kernel_residual`: the frozen-sensitivity
                 functions and the inverse dynamics then call them (MX functions).
         """

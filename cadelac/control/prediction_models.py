@@ -23,7 +23,8 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from cadelac.control.arm_ode import ArmODE
-from cadelac.control.residual import ResidualFunctions, ResidualWeights
+from cadelac.control.residual import ResidualFunctions
+from cadelac.control.settings import ResidualWeights
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import NO_PAYLOAD, Payload

@@ -1,6 +1,7 @@
 """The residual-dynamics interface the MPC consumes: four CasADi functions of (q, qd, qdd, z).
 
-The trained context-aware residual DeLaN is exported (``cadelac.dynamics.casadi_export``) as
+The trained context-aware residual DeLaN is exported (:mod:`cadelac.dynamics.export`, into the
+functions of :mod:`cadelac.delan.functions`) as
 
     H_res(q, z)          -> H~ (nq, nq)   [kg·m²]   symmetric positive definite
     c_res(q, qd, z)      -> c~ (nq,)      [N·m]     Coriolis/centrifugal residual
@@ -16,11 +17,12 @@ and its cache key change with every trained model) and *parametric* (each functi
 the flattened weights ``theta`` as one more, last, input and :attr:`ResidualFunctions.theta`
 holds the model's values: the code, hence the compiled library, depends on the architecture
 only and one library serves every model of it). :meth:`ResidualFunctions.coerce` picks the
-form from the export object (``cadelac.dynamics.casadi_export``) and the MPC setting.
+form from the export object (:mod:`cadelac.delan.functions`) and the MPC setting.
 
 :func:`random_delan_residual` builds a synthetic residual of the
 paper's architecture (tanh MLPs 30-20 on ``[cos q, sin q, z]``, ``L`` with softplus + eps
-diagonal) for tests and the benchmark; :func:`zero_residual` one whose terms are all zero.
+diagonal; the expression of :mod:`cadelac.delan.expression`) for tests and the benchmark;
+:func:`zero_residual` one whose terms are all zero.
 """
 
 from __future__ import annotations
@@ -29,14 +31,16 @@ import hashlib
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from cadelac.control.settings import ResidualWeights
+from cadelac.delan.architecture import DeLaNArchitecture
+from cadelac.delan.functions import residual_casadi
+from cadelac.delan.weights import DeLaNWeights, MLPWeights
 from cadelac.errors import ConfigError
-
-ResidualWeights = Literal["parameter", "constant"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,9 +51,10 @@ class ResidualFunctions:
         H, c, g, tau: the functions; with ``theta`` each takes it as its last input.
         theta: the weights of the parametric form (read-only float64, (n_theta,)), or None
             for the constant form.
-        architecture: for a residual DeLaN exported by :mod:`cadelac.dynamics.casadi_export`,
-            its ``DeLaNArchitecture`` (None for other residuals): the compiled MPC then
-            evaluates the terms with :mod:`cadelac.control.delan_kernel`.
+        architecture: for a residual DeLaN exported by :mod:`cadelac.dynamics.export`, its
+            :class:`~cadelac.delan.architecture.DeLaNArchitecture` (None for other
+            residuals): the compiled MPC then evaluates the terms with
+            :mod:`cadelac.codegen.delan_kernel`.
         delan_weights: that DeLaN's flat weights (the same as ``theta`` in the parametric
             form; kept in the constant form too, for the kernel).
     """
@@ -59,7 +64,7 @@ class ResidualFunctions:
     g: ca.Function
     tau: ca.Function
     theta: np.ndarray | None = None
-    architecture: Any = None
+    architecture: DeLaNArchitecture | None = None
     delan_weights: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -153,8 +158,8 @@ class ResidualFunctions:
 
         Args:
             obj: the residual model. An export object with a ``parametric()`` method (the
-                constant export of ``cadelac.dynamics.casadi_export``) is converted to the
-                parametric form when ``weights="parameter"``.
+                constant export, :class:`~cadelac.delan.functions.ResidualCasadi`) is
+                converted to the parametric form when ``weights="parameter"``.
             weights: the form wanted: ``"parameter"`` (weights as an input, where ``obj``
                 allows it; a residual given only as constant functions stays constant) or
                 ``"constant"`` (weights substituted).
@@ -182,7 +187,7 @@ class ResidualFunctions:
         theta = get("theta") if has_theta else None
         if has_theta and theta is None:
             raise ConfigError("the parametric residual is not bound to weights (theta is None)")
-        # An export of cadelac.dynamics.casadi_export carries its DeLaN's architecture
+        # An export of cadelac.delan.functions carries its DeLaN's architecture
         # (parametric form) or its weights (constant form).
         arch, flat = getattr(obj, "architecture", None), theta
         delan_weights: Any = getattr(obj, "weights", None)
@@ -198,16 +203,6 @@ class ResidualFunctions:
             delan_weights=None if arch is None else flat,
         )
         return out.constant() if weights == "constant" else out
-
-
-def _mlp(x: ca.SX, weights: Sequence[tuple[np.ndarray, np.ndarray]]) -> ca.SX:
-    """tanh MLP with a linear output layer."""
-    h = x
-    for i, (W, b) in enumerate(weights):
-        h = ca.mtimes(ca.DM(W), h) + ca.DM(b)
-        if i < len(weights) - 1:
-            h = ca.tanh(h)
-    return h
 
 
 def _random_weights(
@@ -233,32 +228,18 @@ def delan_residual_from_networks(
     """Residual DeLaN terms from tanh-MLP weights ``[(W, b), ...]`` on ``[cos q, sin q, z]``.
 
     ``L`` entries = inertia-net outputs, diagonal first (softplus + eps) then the strictly
-    lower triangle row-major; ``V~ = potential_scale · v``. The Coriolis term is
-    ``c~ = jtimes(H~ qd, q, qd) - ∇_q (qd^T H~ qd / 2)`` (cheaper than a full Jacobian).
+    lower triangle row-major; ``V~ = potential_scale · v``; the expression is
+    :mod:`cadelac.delan.expression`'s. The result carries no DeLaN architecture, so the MPC
+    evaluates it from its CasADi expressions, not with the C kernel.
     """
-    q, qd, qdd, z = (ca.SX.sym(n, m) for n, m in (("q", nq), ("qd", nq), ("qdd", nq), ("z", nz)))
-    x = ca.vertcat(ca.cos(q), ca.sin(q), z)
-    out = _mlp(x, inertia_weights)
-    L = ca.SX.zeros(nq, nq)
-    for i in range(nq):
-        L[i, i] = ca.log1p(ca.exp(out[i])) + eps
-    k = nq
-    for i in range(nq):
-        for j in range(i):
-            L[i, j] = out[k]
-            k += 1
-    H = ca.mtimes(L, L.T)
-    V = potential_scale * _mlp(x, potential_weights)[0]
-    g = ca.gradient(V, q)
-    Hqd = ca.mtimes(H, qd)
-    c = ca.jtimes(Hqd, q, qd) - ca.gradient(0.5 * ca.dot(qd, Hqd), q)
-    tau = ca.mtimes(H, qdd) + c + g
-    return ResidualFunctions(
-        H=ca.Function("H_res", [q, z], [H], ["q", "z"], ["H"]),
-        c=ca.Function("c_res", [q, qd, z], [c], ["q", "qd", "z"], ["c"]),
-        g=ca.Function("g_res", [q, z], [g], ["q", "z"], ["g"]),
-        tau=ca.Function("tau_res", [q, qd, qdd, z], [tau], ["q", "qd", "qdd", "z"], ["tau"]),
-    )
+
+    def mlp(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> MLPWeights:
+        Ws, bs = zip(*layers, strict=True)
+        return MLPWeights(tuple(Ws), tuple(bs), "tanh")
+
+    w = DeLaNWeights(nq, nz, eps, potential_scale, mlp(inertia_weights), mlp(potential_weights))
+    ex = residual_casadi(w)
+    return ResidualFunctions(H=ex.H_res, c=ex.c_res, g=ex.g_res, tau=ex.tau_res)
 
 
 def random_delan_residual(

@@ -26,9 +26,11 @@ from pathlib import Path
 
 import casadi as ca
 
+import cadelac.codegen.delan_kernel as delan_kernel_module
+from cadelac.codegen.build import BuildInfo, BuildOptions, load_or_build, source_digest
+from cadelac.codegen.delan_kernel import DeLaNKernels, kernel_source, load_kernel
+from cadelac.codegen.templates import source_path
 from cadelac.control.arm_ode import ArmODE
-from cadelac.control.compiled import BuildInfo, BuildOptions, load_or_build, source_digest
-from cadelac.control.delan_kernel import DeLaNKernels, kernel_source, load_kernel
 from cadelac.control.discretisation import rk4_stage_function, rk4_stage_given_jacobian
 from cadelac.control.ocp_qp import OcpQpLayout
 from cadelac.errors import ConfigError
@@ -50,18 +52,23 @@ def _over_stages(
 
 PREP_NAMES = ("rti_prepare", "rk4_stage", "inverse_dynamics_h")
 
-#: The modules whose source determines the generated code (part of the cache key).
-GENERATOR_SOURCES = tuple(
-    str(Path(__file__).with_name(n))
-    for n in (
-        "delan_kernel.py",
-        "symbolic_rnea.py",
-        "arm_ode.py",
-        "residual.py",
-        "discretisation.py",
-        "ocp_qp.py",
-        "rti_prep.py",
-    )
+#: The modules whose source determines the generated code (part of the cache key). The
+#: residual's own expressions enter through its fingerprint, the kernel's rendered source
+#: through ``extra_sources``.
+GENERATOR_SOURCES = (
+    str(delan_kernel_module.__file__),
+    str(source_path(delan_kernel_module.TEMPLATE)),
+    *(
+        str(Path(__file__).with_name(n))
+        for n in (
+            "symbolic_rnea.py",
+            "arm_ode.py",
+            "residual.py",
+            "discretisation.py",
+            "ocp_qp.py",
+            "rti_prep.py",
+        )
+    ),
 )
 
 
@@ -201,17 +208,14 @@ def load_prep_functions(
     # Strides >= N are the same code; only a frozen residual Jacobian has one.
     stride = min(int(jacobian_stride), N) if frozen else 1
     # Compiled, a frozen DeLaN residual is evaluated by the C kernel linked into the library.
-    use_kernel = frozen and options.compile and ode.has_kernel_residual
-    extra: list[str] = []
-    if use_kernel:
-        assert ode.residual is not None
-        extra = [kernel_source(ode.residual.architecture)]
+    arch = ode.residual.architecture if ode.residual is not None else None
+    use_kernel = frozen and options.compile and arch is not None
+    extra = [kernel_source(arch)] if use_kernel and arch is not None else []
 
     def build() -> list[ca.Function]:
         kernel = None
-        if use_kernel:
-            assert ode.residual is not None
-            kernel = load_kernel(ode.residual.architecture, options)[0]
+        if use_kernel and arch is not None:
+            kernel = load_kernel(arch, options)[0]
         return build_prep_functions(ode, N, dt, steps, options.threads, frozen, stride, kernel)
 
     parts = [

@@ -15,8 +15,8 @@ from typing import Literal
 
 import numpy as np
 
+from cadelac.codegen.build import BuildOptions
 from cadelac.config import bounded, check_fields
-from cadelac.control.compiled import BuildOptions
 from cadelac.errors import ConfigError
 
 TorqueCost = Literal["absolute", "feedforward"]

@@ -8,9 +8,11 @@ The residual between the real arm and its nominal model has the Euler-Lagrange f
     g~ = d V~ / dq,  V~ = s_V · v(q, z)                                                [N·m]
 
 with two MLPs on ``[cos q, sin q, z]``: one for ``(l_d, l_o)`` (diagonal and strictly lower
-entries of L) and one for the scalar ``v``. ``s_V`` is a fixed gain (a buffer set from the
-data's residual-torque scale) so that a tanh network of unit-sized outputs can express gravity
-residuals of tens of N·m without waiting for Adam to grow the last layer.
+entries of L, placed by :func:`cadelac.delan.layout.tril_layout`) and one for the scalar
+``v``. ``s_V`` is a fixed gain (a buffer set from the data's residual-torque scale) so that
+a tanh network of unit-sized outputs can express gravity residuals of tens of N·m without
+waiting for Adam to grow the last layer. The torch-free description of the same network and
+its one CasADi expression live in :mod:`cadelac.delan`; this module is tested against it.
 
 Everything is computed from the factor L and its exact q-Jacobian (``JacobianMLP``), never
 by nested autograd and never by forming dH/dq in the loss:
@@ -27,6 +29,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from cadelac.delan.architecture import DeLaNArchitecture, MLPArchitecture
+from cadelac.delan.layout import n_tril, tril_layout
 from cadelac.dynamics.mlp import JacobianMLP
 from cadelac.errors import ConfigError
 
@@ -37,15 +41,6 @@ class DeLaNTerms(NamedTuple):
     H: Tensor  # (B, nq, nq) [kg·m²], symmetric positive definite
     c: Tensor  # (B, nq) [N·m], Coriolis and centrifugal torque c~ = C~ qd
     g: Tensor  # (B, nq) [N·m], gravity-like torque dV~/dq
-
-
-def tril_layout(nq: int) -> tuple[Tensor, Tensor]:
-    """Row and column indices of L's entries in network-output order: diagonal, then strictly
-    lower in row-major order (``torch.tril_indices(nq, nq, -1)``). Shapes (nL,), nL = nq(nq+1)/2.
-    """
-    diag = torch.arange(nq)
-    rows, cols = torch.tril_indices(nq, nq, -1)
-    return torch.cat((diag, rows)), torch.cat((diag, cols))
 
 
 def gram(L: Tensor) -> Tensor:
@@ -91,15 +86,28 @@ class ResidualDeLaN(nn.Module):
         if not potential_scale > 0.0:
             raise ConfigError(f"potential_scale must be > 0, got {potential_scale}")
         self.nq, self.nz, self.eps = nq, nz, float(eps)
-        self.n_tril = nq * (nq + 1) // 2
+        self.n_tril = n_tril(nq)
         self.inertia_net = JacobianMLP(nq, nz, hidden, self.n_tril, activation)
         self.potential_net = JacobianMLP(nq, nz, hidden, 1, activation)
-        rows, cols = tril_layout(nq)
+        rows, cols = (torch.from_numpy(t) for t in tril_layout(nq))
         # L_flat = entries @ S: one small matmul assembles every L of the batch.
         S = torch.zeros(self.n_tril, nq * nq)
         S[torch.arange(self.n_tril), rows * nq + cols] = 1.0
         self.register_buffer("tril_scatter", S, persistent=False)
         self.register_buffer("potential_scale", torch.tensor(float(potential_scale)))
+
+    @property
+    def architecture(self) -> DeLaNArchitecture:
+        """The torch-free description of this network (sizes, activations, eps)."""
+
+        def arch(net: JacobianMLP) -> MLPArchitecture:
+            layers = net.linears
+            widths = (layers[0].in_features, *(layer.out_features for layer in layers))
+            return MLPArchitecture(widths, net.activation)
+
+        return DeLaNArchitecture(
+            self.nq, self.nz, self.eps, arch(self.inertia_net), arch(self.potential_net)
+        )
 
     # --- the Cholesky factor ----------------------------------------------------------------
     def _factor(self, q: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:

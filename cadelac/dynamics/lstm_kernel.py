@@ -6,11 +6,12 @@ The encoder needs only the top layer's last hidden state,
     c_t = sig(a_f) c_{t-1} + sig(a_i) tanh(a_g),   h_t = sig(a_o) tanh(c_t)
 
 and its layers are tiny (10 units), so a general LSTM spends its time in per-step dispatch
-and in matrix products far too small for BLAS. ``lstm_kernel.c`` puts V sequences of the
-batch in the SIMD lanes instead (V = 16 floats or 8 doubles) and runs every layer and step
-of a tile in registers and L1, on torch's own OpenMP threads over the tiles. Compiled once
-per size, dtype and CPU into the cache directory (like the MPC's libraries), loaded with
-ctypes.
+and in matrix products far too small for BLAS. The C kernel
+(``cadelac/codegen/c/lstm_kernel.c``) puts V sequences of the batch in the SIMD lanes
+instead (V = 16 floats or 8 doubles) and runs every layer and step of a tile in registers
+and L1, on torch's own OpenMP threads over the tiles. Compiled once per size, dtype and CPU
+into the cache directory (:func:`cadelac.codegen.build.compile_c_library`, like the MPC's
+libraries), loaded with ctypes.
 
 It is a drop-in for ``nn.LSTM`` in training: it reads the module's own parameter tensors
 (the checkpoint format does not change) and returns their gradients through autograd. It
@@ -29,16 +30,18 @@ import threading
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from cadelac.codegen.build import BuildOptions, compile_c_library
+from cadelac.codegen.templates import source_path
 from cadelac.errors import CadelacError
 
-_SOURCE = Path(__file__).with_name("lstm_kernel.c")
+#: The kernel's C source (shipped with :mod:`cadelac.codegen`).
+_SOURCE = source_path("lstm_kernel.c")
 #: Bytes per SIMD tile: one 512-bit vector (AVX-512), two AVX2 ones.
 _TILE_BYTES = 64
 _FLAGS = ("-O3", "-march=native", "-fopenmp")
@@ -63,8 +66,6 @@ class FusedLSTMKernel:
     """One compiled kernel (a size and a dtype); thread-safe, stateless between calls."""
 
     def __init__(self, shape: LSTMShape) -> None:
-        from cadelac.control.compiled import BuildOptions, compile_c_library
-
         self.shape = shape
         defines = (
             f"#define T {shape.steps}\n#define NI {shape.inputs}\n#define NH {shape.hidden}\n"

@@ -23,9 +23,8 @@ from typing import cast
 import torch
 from torch import Tensor, nn
 
+from cadelac.delan.architecture import ACTIVATIONS
 from cadelac.errors import ConfigError
-
-ACTIVATIONS = ("tanh", "softplus")
 
 
 def activation_and_slope(a: Tensor, name: str) -> tuple[Tensor, Tensor]:

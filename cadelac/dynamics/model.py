@@ -19,9 +19,9 @@ import torch
 from torch import Tensor, nn
 
 from cadelac.config import bounded, check_fields, from_mapping
+from cadelac.delan.architecture import ACTIVATIONS
 from cadelac.dynamics.delan import ResidualDeLaN
 from cadelac.dynamics.encoder import HistoryEncoder
-from cadelac.dynamics.mlp import ACTIVATIONS
 from cadelac.errors import ConfigError
 
 PAYLOAD_FORMAT = "cadelac.contextual_delan/1"

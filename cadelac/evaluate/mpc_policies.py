@@ -45,7 +45,7 @@ class MPCPolicy:
                 raise ConfigError("the cadelac controller needs --run DIR (a trained run)")
             import torch
 
-            from cadelac.dynamics.casadi_export import export_residual
+            from cadelac.dynamics.export import export_residual
             from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
             from cadelac.online.context import ContextEstimator
 

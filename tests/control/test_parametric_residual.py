@@ -17,8 +17,12 @@ from cadelac.control import BuildOptions, MPCController, MPCSettings, make_contr
 from cadelac.control.arm_ode import ArmODE
 from cadelac.control.residual import ResidualFunctions
 from cadelac.control.settings import ResidualSensitivity, ResidualWeights
-from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual
-from cadelac.dynamics.casadi_export import export_parametric_residual
+from cadelac.dynamics import (
+    ContextualDeLaN,
+    ModelConfig,
+    export_parametric_residual,
+    export_residual,
+)
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, get_robot
 
@@ -173,7 +177,7 @@ def test_a_retrained_model_of_the_same_architecture_hits_the_cache(
 _WORKER = """
 import json, sys, time
 import casadi as ca
-from cadelac.control.compiled import BuildOptions, load_or_build
+from cadelac.codegen.build import BuildOptions, load_or_build
 
 def build():
     time.sleep(1.5)  # a slow build widens the race window

@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from cadelac.dynamics import ContextualDeLaN, DeLaNWeights, ModelConfig, export_residual
-from cadelac.dynamics.casadi_export import (
-    DeLaNArchitecture,
-    ParametricResidualCasadi,
+from cadelac.delan import DeLaNArchitecture, DeLaNWeights, ParametricResidualCasadi
+from cadelac.dynamics import (
+    ContextualDeLaN,
+    ModelConfig,
+    delan_weights,
     export_parametric_residual,
+    export_residual,
 )
 from cadelac.errors import ConfigError
 
@@ -41,7 +43,7 @@ def _points(n: int, seed: int) -> list[tuple[np.ndarray, ...]]:
 
 
 def test_flat_weights_round_trip_and_architecture(models) -> None:
-    w0, w1 = (DeLaNWeights.from_model(m) for m in models)
+    w0, w1 = (delan_weights(m) for m in models)
     arch = w0.architecture
     assert arch == w1.architecture and arch.key() == w1.architecture.key()
     assert arch.inertia.widths == (24, 30, 20, 28) and arch.potential.widths == (24, 30, 20, 1)
@@ -52,7 +54,7 @@ def test_flat_weights_round_trip_and_architecture(models) -> None:
     for a, b in zip(back.inertia.weights, w0.inertia.weights, strict=True):
         np.testing.assert_array_equal(a, b)
     assert back.potential_scale == w0.potential_scale == 3.0
-    other = DeLaNWeights.from_model(_model(2, ModelConfig(hidden=(8,))))
+    other = delan_weights(_model(2, ModelConfig(hidden=(8,))))
     assert other.architecture != arch
     with pytest.raises(ConfigError):
         DeLaNWeights.from_flat(arch, theta[:-1])
@@ -72,7 +74,7 @@ def test_one_set_of_functions_serves_every_model_of_an_architecture(models) -> N
     assert isinstance(unbound.architecture, DeLaNArchitecture) and unbound.theta is None
     assert export_residual(models[0], prefix="m1_").parametric().tau_res.name() == "m1_tau_res"
     with pytest.raises(ConfigError):
-        p0.bind(DeLaNWeights.from_model(_model(3, ModelConfig(hidden=(8,)))))
+        p0.bind(delan_weights(_model(3, ModelConfig(hidden=(8,)))))
 
 
 def test_values_and_jacobians_match_the_constant_export_and_torch(models) -> None:
@@ -111,7 +113,7 @@ def test_values_and_jacobians_match_the_constant_export_and_torch(models) -> Non
 
 def test_bind_swaps_the_weights_without_rebuilding(models) -> None:
     p0, p1 = (export_parametric_residual(m) for m in models)
-    swapped = p0.bind(DeLaNWeights.from_model(models[1]))
+    swapped = p0.bind(delan_weights(models[1]))
     assert swapped.tau_res is p0.tau_res
     assert swapped.theta is not None and p1.theta is not None
     np.testing.assert_array_equal(swapped.theta, p1.theta)

@@ -8,7 +8,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from cadelac.control.compiled import FAST_BUILD, _compile, split_functions
+from cadelac.codegen.build import FAST_BUILD, _compile
+from cadelac.codegen.split import split_functions
 
 
 def _heavy(x: ca.SX, shift: float) -> ca.SX:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from cadelac.dynamics import ContextualDeLaN, DeLaNWeights, ModelConfig, export_residual
+from cadelac.dynamics import ContextualDeLaN, ModelConfig, delan_weights, export_residual
 
 CFG = ModelConfig()
 
@@ -83,7 +83,7 @@ def test_jacobians_match_torch(model: ContextualDeLaN) -> None:
 def test_float32_model_exports_its_exact_weights() -> None:
     torch.manual_seed(3)
     m = ContextualDeLaN(ModelConfig(nq=3, nz=2, hidden=(8,), activation="softplus"))
-    w = DeLaNWeights.from_model(m)
+    w = delan_weights(m)
     assert w.inertia.weights[0].dtype == np.float64 and w.inertia.weights[0].shape == (8, 8)
     ex = export_residual(w)
     q, qd, qdd, z = np.array([0.1, -0.3, 1.0]), np.ones(3), -np.ones(3), np.array([0.5, -1.0])

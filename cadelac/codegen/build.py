@@ -21,7 +21,6 @@ import functools
 import hashlib
 import os
 import platform
-import re
 import shutil
 import subprocess
 import tempfile
@@ -33,6 +32,7 @@ from typing import NamedTuple
 
 import casadi as ca
 
+from cadelac.codegen.split import split_functions
 from cadelac.config import bounded, check_fields
 from cadelac.errors import CadelacError
 
@@ -159,7 +159,7 @@ def load_or_build(
         build: creates the CasADi functions (only called on a cache miss).
         options: compilation options.
         extra_sources: C sources compiled and linked into the library (hand-written
-            kernels the generated code calls, e.g. :mod:`cadelac.control.delan_kernel`);
+            kernels the generated code calls, e.g. :mod:`cadelac.codegen.delan_kernel`);
             their text is part of the cache key.
 
     Raises:
@@ -189,58 +189,6 @@ def load_or_build(
     t2 = time.perf_counter()
     out = {n: ca.external(n, str(lib)) for n in names}
     return out, BuildInfo(cached, key, lib, build_s, compile_s, time.perf_counter() - t2, wait_s)
-
-
-_FUNC_RE = re.compile(
-    r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
-    r"casadi_int\* iw, casadi_real\* w, int mem\) \{$",
-    re.MULTILINE,
-)
-_GLOBAL_DEF_RE = re.compile(
-    r"^((?:void|int|casadi_real|casadi_int|const char\*|const casadi_int\*) casadi_\w+\()",
-    re.MULTILINE,
-)
-_HIDDEN = '__attribute__((visibility("hidden"))) int '
-_SIGNATURE = "(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)"
-
-
-def split_functions(text: str, min_share: float = 0.1) -> list[str] | None:
-    """Split generated C into translation units that gcc can compile in parallel.
-
-    gcc spends the time of a CasADi library in its largest functions, and one file is one
-    core. Every ``casadi_fN`` of at least ``min_share`` of the file moves to a file of its
-    own (the shared preamble — macros, constants, helpers — copied in); the last unit keeps
-    everything else. All ``casadi_fN`` become hidden globals with prototypes in every unit,
-    since a moved function may call others. Same code, same flags; ``None`` when no
-    function is large enough to be worth it.
-    """
-    matches = list(_FUNC_RE.finditer(text))
-    if not matches:
-        return None
-    spans = [(m, text.index("\n}\n", m.end()) + 3) for m in matches]
-    big = [(m, end) for m, end in spans if (end - m.start()) >= min_share * len(text)]
-    if not big:
-        return None
-    # The preamble's global helpers (casadi_project, casadi_version, ...) stay defined in
-    # the last unit; the others get private copies.
-    preamble = _GLOBAL_DEF_RE.sub(r"static \1", text[: matches[0].start()]).replace(
-        "CASADI_SYMBOL_EXPORT ", "static "
-    )
-    closing = '\n#ifdef __cplusplus\n} /* extern "C" */\n#endif\n'
-    protos = "".join(_HIDDEN + m.group(1) + _SIGNATURE + ";\n" for m in matches)
-    units = [
-        preamble + protos + text[m.start() : end].replace("static int ", _HIDDEN, 1) + closing
-        for m, end in big
-    ]
-    moved = {m.start() for m, _ in big}
-    rest, last = [text[: matches[0].start()], protos], matches[0].start()
-    for m, end in spans:
-        rest.append(text[last : m.start()])
-        if m.start() not in moved:
-            rest.append(text[m.start() : end].replace("static int ", _HIDDEN, 1))
-        last = end
-    rest.append(text[last:])
-    return [*units, "".join(rest)]
 
 
 def _compile(

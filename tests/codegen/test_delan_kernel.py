@@ -1,26 +1,18 @@
-"""The hand-written C kernels of the residual DeLaN against the CasADi export (values and
-the exact Jacobian), and the compiled MPC that uses them against the SX model."""
+"""The hand-written C kernels of the residual DeLaN against its CasADi expression (values and
+the exact Jacobian), and the rendering of their template."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 import torch
 
-from cadelac.control import BuildOptions, MPCController, MPCSettings, make_controller
-from cadelac.control.delan_kernel import _tril_layout, kernel_source, load_kernel
-from cadelac.dynamics import ContextualDeLaN, ModelConfig
-from cadelac.dynamics.casadi_export import (
-    ParametricResidualCasadi,
-    export_parametric_residual,
-    export_residual,
-)
-from cadelac.dynamics.delan import tril_layout
+from cadelac.codegen import BuildOptions
+from cadelac.codegen.delan_kernel import kernel_source, load_kernel
+from cadelac.delan import ParametricResidualCasadi, tril_layout
+from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_parametric_residual
 from cadelac.errors import ConfigError
-from cadelac.robot import NominalModel, get_robot
 
 CONFIGS = {
     "paper": ModelConfig(),
@@ -39,10 +31,13 @@ def build(tmp_path_factory: pytest.TempPathFactory) -> BuildOptions:
     return BuildOptions(flags=("-O1",), cache_dir=tmp_path_factory.mktemp("kernel_cache"))
 
 
-def test_tril_layout_matches_the_torch_model() -> None:
-    for n in (1, 2, 7):
-        rows, cols = tril_layout(n)
-        assert _tril_layout(n) == (rows.tolist(), cols.tolist())
+def test_the_kernel_places_L_by_the_one_layout() -> None:
+    arch = _export(CONFIGS["paper"]).architecture
+    rows, cols = tril_layout(arch.nq)
+    source = kernel_source(arch)
+    assert f"static const int TR[28] = {{{', '.join(map(str, rows))}}};" in source
+    assert f"static const int TC[28] = {{{', '.join(map(str, cols))}}};" in source
+    assert "${" not in source  # every template field filled
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -100,51 +95,3 @@ def test_unsupported_architecture_is_refused() -> None:
     )
     with pytest.raises(ConfigError, match="tanh/softplus"):
         kernel_source(bad)
-
-
-@pytest.mark.parametrize(
-    ("weights", "projection"),
-    [("parameter", "none"), ("constant", "none"), ("parameter", "flange")],
-)
-def test_compiled_mpc_with_the_kernels_matches_the_sx_model(
-    weights: str, projection: str, build: BuildOptions, tmp_path: Path
-) -> None:
-    """The kernel path (compiled) and the SX path (CasADi's VM) give the same torques."""
-    nominal = NominalModel(get_robot("panda"))
-    torch.manual_seed(4)
-    res = export_residual(ContextualDeLaN(ModelConfig()))
-    z = np.random.default_rng(0).normal(size=10)
-    ctrls = {
-        kind: make_controller(
-            "cadelac",
-            settings=MPCSettings(
-                build=opts,
-                residual_weights=weights,  # type: ignore[arg-type]
-                residual_projection=projection,  # type: ignore[arg-type]
-            ),
-            nominal=nominal,
-            residual=res,
-        )
-        for kind, opts in (("kernel", build), ("sx", BuildOptions(compile=False)))
-    }
-    sx = ctrls["sx"]
-    assert isinstance(sx, MPCController)
-    q0 = nominal.spec.q_home.copy()
-    amp = np.array([0.3, 0.2, 0.3, 0.3, 0.5, 0.3, 0.5])
-    taus = {}
-    for kind, c in ctrls.items():
-        assert isinstance(c, MPCController)
-        q, qd = q0.copy(), np.zeros(7)
-        c.reset(q, qd)
-        out = []
-        for k in range(4):
-            t = (k + np.arange(13))[:, None] * 0.02
-            r = c.step(
-                q, qd, q0 + amp * (1 - np.cos(np.pi * t)), amp * np.pi * np.sin(np.pi * t), z=z
-            )
-            assert r.status == "ok"
-            out.append(r.tau)
-            x = sx.simulate_interval(np.r_[qd, q], r.tau, sx.model.parameters(z=z))[0]
-            qd, q = x[:7], x[7:]
-        taus[kind] = np.array(out)
-    np.testing.assert_allclose(taus["kernel"], taus["sx"], atol=1e-9 * np.abs(taus["sx"]).max())
