@@ -16,8 +16,8 @@ Jacobian follows from implicit differentiation at ``a = qdd``:
 
     d qdd / d(q, qd) = -M^-1 ∂ID/∂(q, qd) |_{a = qdd},     d qdd / d u = M^-1
 
-``M`` is factorised once by a hand-written Cholesky ``M = L Lᵀ`` and every solve reuses it.
-(Differentiating ``solve(M, rhs)`` symbolically instead blows the expression up ~100×.)
+``M`` is factorised once by a hand-written Cholesky ``M = L Lᵀ``
+(:mod:`cadelac.control.sx_linalg`) and every solve reuses it.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 
 from cadelac.codegen.delan_kernel import DeLaNKernels
 from cadelac.control.residual import ResidualFunctions
+from cadelac.control.sx_linalg import cholesky_solve_sx, cholesky_sx
 from cadelac.control.symbolic_rnea import flange_projector_expression, rnea_expression
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
@@ -95,41 +96,6 @@ def _checked(v: np.ndarray, n: int, name: str) -> np.ndarray:
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise ConfigError(f"{name} must be {n} finite numbers, got shape {np.shape(v)}")
     return a
-
-
-def cholesky_sx(M: ca.SX) -> ca.SX:
-    """Lower Cholesky factor of a symmetric positive definite SX matrix (n, n)."""
-    n = M.size1()
-    L = ca.SX.zeros(n, n)
-    for j in range(n):
-        s = M[j, j]
-        for k in range(j):
-            s = s - L[j, k] * L[j, k]
-        L[j, j] = ca.sqrt(s)
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s = s - L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    return L
-
-
-def cholesky_solve_sx(L: ca.SX, B: ca.SX) -> ca.SX:
-    """``X = (L Lᵀ)^-1 B`` by forward and back substitution, B of shape (n, m)."""
-    n, m = B.size1(), B.size2()
-    Y = ca.SX.zeros(n, m)
-    for i in range(n):
-        s = B[i, :]
-        for k in range(i):
-            s = s - L[i, k] * Y[k, :]
-        Y[i, :] = s / L[i, i]
-    X = ca.SX.zeros(n, m)
-    for i in reversed(range(n)):
-        s = Y[i, :]
-        for k in range(i + 1, n):
-            s = s - L[k, i] * X[k, :]
-        X[i, :] = s / L[i, i]
-    return X
 
 
 #: Row chunks of the residual Jacobian, each its own generated function (see

@@ -61,6 +61,7 @@ GENERATOR_SOURCES = (
     *(
         str(Path(__file__).with_name(n))
         for n in (
+            "sx_linalg.py",
             "symbolic_rnea.py",
             "arm_ode.py",
             "residual.py",

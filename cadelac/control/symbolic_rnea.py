@@ -34,6 +34,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
+from cadelac.control.sx_linalg import cholesky_solve_sx, cholesky_sx
 from cadelac.errors import ConfigError
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
@@ -214,7 +215,5 @@ def flange_projector_expression(model: pin.Model, q: ca.SX, damping: float = 1e-
     keeps ``P`` defined at kinematic singularities.
     """
     J = last_joint_jacobian_expression(model, q)
-    from cadelac.control.arm_ode import cholesky_solve_sx, cholesky_sx  # no import cycle at load
-
     L = cholesky_sx(ca.mtimes(J, J.T) + damping * ca.SX.eye(6))
     return ca.mtimes(J.T, cholesky_solve_sx(L, J))
