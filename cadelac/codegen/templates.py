@@ -28,13 +28,13 @@ def render(name: str, values: Mapping[str, object]) -> str:
     """The template ``name`` with every ``${field}`` replaced by ``str(values[field])``.
 
     Raises:
-        ConfigError: when a field has no value or a value has no field.
+        ConfigError: when a field has no value, a value has no field, or the template has
+            a ``$`` that is not a field.
     """
     template = string.Template(source_path(name).read_text())
-    fields = {
-        m.group("named") or m.group("braced") for m in template.pattern.finditer(template.template)
-    }
-    fields.discard(None)
+    if not template.is_valid():  # a stray "$" in the C text
+        raise ConfigError(f"template {name} has a '$' that is not a ${{field}}")
+    fields = set(template.get_identifiers())
     if fields != set(values):
         raise ConfigError(
             f"template {name}: fields without values {sorted(fields - set(values))}, "

@@ -24,6 +24,9 @@ def test_a_template_needs_exactly_its_fields(
         templates.render("t.in.c", {"name": "f"})
     with pytest.raises(ConfigError, match=r"values without fields \['other'\]"):
         templates.render("t.in.c", {"name": "f", "value": 3, "other": 1})
+    (tmp_path / "bad.in.c").write_text("int $1;\n")
+    with pytest.raises(ConfigError, match="not a"):
+        templates.render("bad.in.c", {})
 
 
 def test_every_c_source_is_package_data() -> None:
