@@ -8,7 +8,7 @@ baseline and one typed builder per controller.
     out.tau, out.status, out.t_total, out.t_model, out.qp_iterations
 """
 
-from cadelac.control.compiled import FAST_BUILD, BuildInfo, BuildOptions, CompilationError
+from cadelac.codegen.build import FAST_BUILD, BuildInfo, BuildOptions, CompilationError
 from cadelac.control.controllers import cadelac_mpc, ekf_mpc, nominal_mpc, oracle_mpc
 from cadelac.control.ekf import ExternalForceEKF, ForceEstimate
 from cadelac.control.ekf_controller import EKFMPCController

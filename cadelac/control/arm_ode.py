@@ -16,8 +16,8 @@ Jacobian follows from implicit differentiation at ``a = qdd``:
 
     d qdd / d(q, qd) = -M^-1 ∂ID/∂(q, qd) |_{a = qdd},     d qdd / d u = M^-1
 
-``M`` is factorised once by a hand-written Cholesky ``M = L Lᵀ`` and every solve reuses it.
-(Differentiating ``solve(M, rhs)`` symbolically instead blows the expression up ~100×.)
+``M`` is factorised once by a hand-written Cholesky ``M = L Lᵀ``
+(:mod:`cadelac.control.sx_linalg`) and every solve reuses it.
 """
 
 from __future__ import annotations
@@ -30,8 +30,9 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from cadelac.control.delan_kernel import DeLaNKernels
+from cadelac.codegen.delan_kernel import DeLaNKernels
 from cadelac.control.residual import ResidualFunctions
+from cadelac.control.sx_linalg import cholesky_solve_sx, cholesky_sx
 from cadelac.control.symbolic_rnea import flange_projector_expression, rnea_expression
 from cadelac.errors import ConfigError
 from cadelac.robot.nominal import NominalModel
@@ -95,41 +96,6 @@ def _checked(v: np.ndarray, n: int, name: str) -> np.ndarray:
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise ConfigError(f"{name} must be {n} finite numbers, got shape {np.shape(v)}")
     return a
-
-
-def cholesky_sx(M: ca.SX) -> ca.SX:
-    """Lower Cholesky factor of a symmetric positive definite SX matrix (n, n)."""
-    n = M.size1()
-    L = ca.SX.zeros(n, n)
-    for j in range(n):
-        s = M[j, j]
-        for k in range(j):
-            s = s - L[j, k] * L[j, k]
-        L[j, j] = ca.sqrt(s)
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s = s - L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    return L
-
-
-def cholesky_solve_sx(L: ca.SX, B: ca.SX) -> ca.SX:
-    """``X = (L Lᵀ)^-1 B`` by forward and back substitution, B of shape (n, m)."""
-    n, m = B.size1(), B.size2()
-    Y = ca.SX.zeros(n, m)
-    for i in range(n):
-        s = B[i, :]
-        for k in range(i):
-            s = s - L[i, k] * Y[k, :]
-        Y[i, :] = s / L[i, i]
-    X = ca.SX.zeros(n, m)
-    for i in reversed(range(n)):
-        s = Y[i, :]
-        for k in range(i + 1, n):
-            s = s - L[k, i] * X[k, :]
-        X[i, :] = s / L[i, i]
-    return X
 
 
 #: Row chunks of the residual Jacobian, each its own generated function (see
@@ -278,7 +244,7 @@ class ArmODE:
         the 2 nq inputs), and one for ``qdd``. Why chunks: gcc's time on one straight-line
         function grows faster than its length (register allocation and PRE: 66 s at -O2 for
         the whole 115k-instruction Jacobian, 25 s for a 3-row chunk of 58k), and separate
-        functions compile in parallel (:func:`cadelac.control.compiled.split_functions`).
+        functions compile in parallel (:func:`cadelac.codegen.split.split_functions`).
         Each chunk repeats the forward pass (~15k instructions), which costs little where
         the Jacobian is evaluated once per MPC step (the default stride).
         """
@@ -342,7 +308,7 @@ class ArmODE:
     @property
     def has_kernel_residual(self) -> bool:
         """Whether the residual is a DeLaN the C kernel can evaluate
-        (:mod:`cadelac.control.delan_kernel`)."""
+        (:mod:`cadelac.codegen.delan_kernel`)."""
         return self.residual is not None and self.residual.architecture is not None
 
     def residual_torque_function(self) -> ca.Function:
@@ -369,7 +335,7 @@ class ArmODE:
         self, kernels: DeLaNKernels
     ) -> tuple[ca.Function, ca.Function, ca.Function]:
         """``(inverse_dynamics, residual_jacobian, ode_frozen)`` of a DeLaN residual with its
-        terms and Jacobian from the C kernels (:mod:`cadelac.control.delan_kernel`).
+        terms and Jacobian from the C kernels (:mod:`cadelac.codegen.delan_kernel`).
 
         The nominal part stays SX (straight-line code of ~13k instructions) in
         ``ode_frozen_core``, which takes ``H~``, ``n~`` and ``J~`` as inputs; the MX
@@ -443,10 +409,10 @@ class ArmODE:
         return inv, res_jac, ode_frozen
 
     def build(self, kernel: DeLaNKernels | None = None) -> ODEFunctions:
-        """Build the SX functions (not compiled; see :mod:`cadelac.control.compiled`).
+        """Build the SX functions (not compiled; see :mod:`cadelac.codegen.build`).
 
         Args:
-            kernel: the compiled DeLaN kernels (:func:`cadelac.control.delan_kernel.load_kernel`)
+            kernel: the compiled DeLaN kernels (:func:`cadelac.codegen.delan_kernel.load_kernel`)
                 for a residual with :attr:`has_kernel_residual`: the frozen-sensitivity
                 functions and the inverse dynamics then call them (MX functions).
         """

@@ -61,7 +61,7 @@ class CaDeLaCPolicy(MPCPolicy):
         super().__init__(context)
         import torch
 
-        from cadelac.dynamics.casadi_export import export_residual
+        from cadelac.dynamics.export import export_residual
         from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
         from cadelac.online.context import ContextEstimator
 
