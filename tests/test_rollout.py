@@ -225,6 +225,31 @@ def test_diverging_rollout_is_flagged_kept_and_finite(
     )
 
 
+class LateRunaway(SpyPolicy):
+    """The LQR for the warm-up and the first scored samples, then the torque limit."""
+
+    def act(self, q, qd, q_ref, qd_ref, qdd_ref, tau_prev):  # type: ignore[no-untyped-def]
+        step = super().act(q, qd, q_ref, qd_ref, qdd_ref, tau_prev)
+        return PolicyStep(self.limit.copy(), 0.1, 0.05) if self.acts > 20 else step
+
+
+def test_the_period_that_blew_up_is_not_scored(
+    sim: ArmSim, panda_nominal: NominalModel, chirp_episode: EpisodeSpec
+) -> None:
+    """Every state a diverged record stands on, the last sample's closing state
+    ``qd + qdd dt`` included, is inside the divergence bound (20 rad/s)."""
+    policy = LateRunaway(panda_nominal)
+    policy.limit = panda_nominal.spec.tau_limit.copy()
+    r = rollout(sim, panda_nominal, policy, chirp_episode, RolloutSettings())
+    rec = r.record
+    assert r.diverged and 1 < rec.num_samples < 50
+    closing = rec.qd[-1] + rec.qdd[-1] * DT
+    assert np.abs(rec.qd).max() <= 20.0 and np.abs(closing).max() <= 20.0
+    assert np.all(np.isfinite(rec.extra_arrays["tau_pred"]))
+    # The prediction of the last scored sample was made (the spy tags it with its age).
+    assert rec.extra_arrays["tau_pred"][-1, 0] > 0.0
+
+
 # --- swing --------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def swing_runs(

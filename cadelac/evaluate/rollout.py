@@ -13,7 +13,9 @@ The control period itself is :func:`cadelac.closed_loop.run_closed_loop`, the lo
 ``collect`` runs too. A rollout that leaves any physical bound
 (:data:`~cadelac.closed_loop.EVAL_DIVERGENCE`: non-finite state, |qd| > 20 rad/s, a joint
 more than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples
-recorded until then; it stays in every average.
+recorded until the last one before the divergence (the period that blew up is not scored).
+Its metrics are those of the part it ran; :mod:`cadelac.evaluate.statistics` and ``compare``
+keep diverged episodes out of the subset on which controllers are compared.
 
 An episode with a swinging payload (``EpisodeSpec.pendulum``) needs a world built with
 ``SimConfig(pendulum=True)``; the oracle is then told its rigid equivalent (the mass at the
@@ -145,10 +147,17 @@ def rollout(
     q, qd, tau, qdd_true = trace.q, trace.qd, trace.tau, trace.qdd_true
     n_rec = trace.periods
     if trace.diverged:
-        # The state that closes the last recorded period, kept finite for the log.
-        meas = sim.measure()
-        q[n_rec] = np.nan_to_num(meas.q)
-        qd[n_rec] = np.nan_to_num(meas.qd)
+        # The period that blew up is not scored: its closing state (and so its acceleration
+        # and residual) is the divergence itself, and no residual was predicted for it. The
+        # record ends with the last period whose closing state was measured normally, the
+        # same cut for every array. Only a divergence within the very first period keeps it
+        # (a record needs a sample), with its closing state made finite.
+        if n_rec > 1:
+            n_rec -= 1
+        else:
+            meas = sim.measure()
+            q[n_rec] = np.nan_to_num(meas.q)
+            qd[n_rec] = np.nan_to_num(meas.qd)
 
     # Scored samples: from t = 0 on (unless the rollout diverged within the warm-up).
     s0 = W if n_rec > W else 0
