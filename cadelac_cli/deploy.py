@@ -44,7 +44,10 @@ def deploy_command(
     ] = None,
     controller: Annotated[
         str | None,
-        typer.Option(help="cadelac (default), nominal, ekf, oracle, lqr (a registered policy)."),
+        typer.Option(
+            help="cadelac (default), nominal, ekf, ekf-paper, rls, oracle, lqr "
+            "(a registered policy)."
+        ),
     ] = None,
     run: Annotated[
         Path | None, typer.Option("--run", help="Trained run directory (cadelac).")

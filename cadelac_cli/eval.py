@@ -86,7 +86,12 @@ def parse_mpc_options(items: list[str], base: dict[str, Any] | None = None) -> d
 
 
 def eval_command(
-    controller: Annotated[str, typer.Option(help="nominal, ekf, cadelac, oracle, lqr.")],
+    controller: Annotated[
+        str,
+        typer.Option(
+            help="nominal, ekf, ekf-paper, rls, cadelac, oracle, lqr (a registered policy)."
+        ),
+    ],
     run: Annotated[
         Path | None, typer.Option("--run", help="Trained run directory (cadelac).")
     ] = None,
@@ -117,16 +122,27 @@ def eval_command(
         typer.Option(help="YAML file (or shipped config name) with an 'mpc:' mapping."),
     ] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
+    option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--option",
+            "-o",
+            help="Policy option KEY=VALUE (dotted, repeatable), e.g. rls.forgetting=0.99 or "
+            "ekf.wrench=false; the MPC's settings go through --mpc.",
+        ),
+    ] = None,
     world: Annotated[str, typer.Option(help=WORLD_HELP)] = "realistic",
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
         layers = config_layers(config, set_, "eval")
-        unknown = sorted(set(layers) - {"mpc"})
-        if unknown:
-            raise ConfigError(f"unknown eval config key(s) {', '.join(unknown)}; valid: mpc")
-        settings = parse_mpc_options(mpc or [], layers.get("mpc"))
-        options = {"mpc": settings} if settings else {}
+        settings = parse_mpc_options(mpc or [], layers.pop("mpc", None))
+        # Every other key of the config's eval section, and --option, is a policy option
+        # (checked against the policy's OPTIONS when EvalConfig is built).
+        policy_options = merge(layers, parse_sets(option or [], "--option"))
+        if "mpc" in policy_options:
+            raise ConfigError("give MPC settings with --mpc KEY=VALUE, not --option mpc...")
+        options = ({"mpc": settings} if settings else {}) | policy_options
         mode = mode or default_mode(scenario)
         cfg = EvalConfig(
             controller=controller,

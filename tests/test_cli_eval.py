@@ -71,7 +71,10 @@ def test_robot_mode(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--controller", "pid"], "unknown controller 'pid'; available: cadelac, ekf, lqr"),
+        (["--controller", "pid"], "unknown controller 'pid'; available: cadelac, ekf, ekf-paper"),
+        (["--controller", "rls", "-o", "rls.forgetting=2"], "forgetting must be > 0 and <= 1"),
+        (["--controller", "ekf", "-o", "ekf.q_force=-1"], "q_force"),
+        (["--controller", "nominal", "-o", "mpc.horizon=3"], "give MPC settings with --mpc"),
         (["--controller", "lqr", "--scenario", "spiral"], "unknown scenario 'spiral'"),
         (["--controller", "lqr", "--mode", "hybrid"], "mode must be 'direct' or 'robot'"),
         (["--controller", "lqr", "--envs", "0"], "envs must be >= 1"),
@@ -159,4 +162,5 @@ def test_eval_config_file_keys_are_checked(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "unknown MPC setting 'horizon_len'" in r.output
     cfg.write_text("scenario: chirp\n")
     r = invoke("--controller", "nominal", *TINY, "--config", str(cfg), "--out", str(tmp_path / "o"))
-    assert r.exit_code == 2 and "unknown eval config key(s) scenario; valid: mpc" in r.output
+    # Keys other than mpc are the policy's options, checked against what it declares.
+    assert r.exit_code == 2 and "unknown --option 'scenario' for nominal; valid: mpc" in r.output

@@ -213,3 +213,9 @@ class EKFSettings:
                 self.p0_torque,
             ),
         )
+
+
+TUNED_EKF = EKFSettings(wrench=True, q_force=0.1, q_torque=0.1, q_velocity=1e-3, r_measurement=1e-4)
+"""The ``ekf`` baseline's settings: the wrench filter with the noise levels that
+``bench/tune_ekf.py`` picked on training episodes of the realistic world (the README's
+baselines section gives the grid and the scores); never tuned on evaluation seeds."""

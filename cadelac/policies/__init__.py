@@ -6,9 +6,10 @@ registry, and the hardware law; used by both ``cadelac eval`` and ``cadelac depl
     policy.reset(q, qd)
     step = policy.act(q, qd, q_ref, qd_ref, qdd_ref, tau_prev)   # refs: (N + 1, nq)
 
-Registered: ``nominal``, ``ekf``, ``oracle``, ``cadelac`` (the MPCs of
-:mod:`cadelac.control`) and ``lqr`` (the data-collection LQR), one module each, loaded at
-the registry's first lookup.
+Registered: ``nominal``, ``ekf`` (tuned wrench EKF), ``ekf-paper`` (the paper's force EKF),
+``rls`` (online payload least squares), ``oracle``, ``cadelac`` (the MPCs of
+:mod:`cadelac.control`) and ``lqr`` (the data-collection LQR), loaded at the registry's
+first lookup.
 """
 
 from cadelac.policies.base import Policy, PolicyContext, PolicyStep, check_option_names

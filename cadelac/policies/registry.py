@@ -24,6 +24,7 @@ BUILTIN = (
     "cadelac.policies.nominal",
     "cadelac.policies.ekf",
     "cadelac.policies.oracle",
+    "cadelac.policies.rls",
     "cadelac.policies.cadelac",
     "cadelac.policies.lqr",
 )

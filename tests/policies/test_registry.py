@@ -27,21 +27,33 @@ VM = {"build": {"compile": False}}  # the CasADi VM: nothing to compile
 
 
 def test_the_registered_controllers() -> None:
-    assert available_policies() == ["cadelac", "ekf", "lqr", "nominal", "oracle"]
+    assert available_policies() == [
+        "cadelac",
+        "ekf",
+        "ekf-paper",
+        "lqr",
+        "nominal",
+        "oracle",
+        "rls",
+    ]
     for name in available_policies():
         cls = policy_class(name)
         assert issubclass(cls, Policy) and cls.name == name
     assert policy_class("cadelac").NEEDS_RUN
-    assert not any(policy_class(n).NEEDS_RUN for n in ("nominal", "ekf", "oracle", "lqr"))
+    assert not any(
+        policy_class(n).NEEDS_RUN for n in ("nominal", "ekf", "ekf-paper", "oracle", "lqr", "rls")
+    )
 
 
 def test_each_policy_declares_its_options() -> None:
     assert {n: policy_class(n).OPTIONS for n in available_policies()} == {
         "cadelac": ("mpc", "z_cutoff_hz"),
-        "ekf": ("mpc",),
+        "ekf": ("mpc", "ekf"),
+        "ekf-paper": ("mpc", "ekf"),
         "lqr": (),
         "nominal": ("mpc",),
         "oracle": ("mpc",),
+        "rls": ("mpc", "rls"),
     }
 
 
@@ -53,11 +65,18 @@ def test_each_policy_declares_its_options() -> None:
         ("nominal", {"mpc": {"bogus": 1}}, "unknown --option mpc key 'bogus'"),
         ("ekf", {"mpc": {"horizon": 3}}, "horizon and dt are the deploy loop's"),
         ("oracle", {"mpc": 3}, "must be a mapping"),
+        ("rls", {"rls": {"forgetting": 1.5}}, "forgetting must be > 0 and <= 1"),
+        ("rls", {"rls": {"forgetting": 0.0}}, "forgetting"),
+        ("rls", {"rls": {"noise_std": -1.0}}, "noise_std"),
+        ("rls", {"rls": {"lambda": 0.9}}, "unknown --option rls key 'lambda'"),
+        ("rls", {"rls": 0.99}, "must be a mapping"),
+        ("ekf", {"ekf": {"q_force": -1.0}}, "q_force"),
+        ("ekf-paper", {"ekf": {"bogus": 1}}, "unknown --option ekf key 'bogus'"),
         ("nominal", {"mpc": {"qp_max_iter": 1.5}}, "--option mpc:"),
         ("nominal", {"z_cutoff_hz": 2}, "valid: mpc"),
         ("cadelac", {"z_cutoff_hz": float("nan")}, "z_cutoff_hz"),
         ("cadelac", {"z_cutoff_hz": 100}, "z_cutoff_hz must be in (0, 25] Hz"),
-        ("no-such", {}, "unknown controller 'no-such'; available: cadelac, ekf, lqr"),
+        ("no-such", {}, "unknown controller 'no-such'; available: cadelac, ekf, ekf-paper"),
     ],
 )
 def test_bad_options_are_refused(name: str, options: dict[str, Any], expect: str) -> None:
