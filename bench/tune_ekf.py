@@ -20,8 +20,9 @@ wrench (``q_force`` [N²], ``q_torque`` [(N·m)²]), of the velocity (``q_veloci
 has to absorb the friction the nominal model lacks) and the measurement noise
 (``r_measurement``: the paper's 0.01, or 1e-4 nearer the simulated sensors' 2.5e-5 rad²/s² on
 ``qd``); ``q_position`` and the initial covariances stay at the paper's values. It prints every
-configuration's score per filter form, the best of each, and the ``--set`` line that selects
-the best for ``cadelac eval --controller ekf``.
+configuration's score per filter form, the best of each, and the ``-o`` options that select
+the best on top of ``cadelac eval --controller ekf-paper`` (``ekf``'s defaults,
+``cadelac.control.settings.TUNED_EKF``, are this script's result).
 """
 
 from __future__ import annotations
@@ -159,7 +160,10 @@ def main() -> None:
         else best[False]["settings"]
     )
     keys = ("wrench", "q_force", "q_torque", "q_velocity", "r_measurement")
-    con.print("select it with: " + " ".join(f"--set ekf.{k}={st[k]}" for k in keys))
+    flags = " ".join(
+        f"-o ekf.{k}={str(st[k]).lower() if isinstance(st[k], bool) else st[k]}" for k in keys
+    )
+    con.print(f"select it with: cadelac eval --controller ekf-paper {flags}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(

@@ -215,7 +215,9 @@ class EKFSettings:
         )
 
 
-TUNED_EKF = EKFSettings(wrench=True, q_force=0.1, q_torque=0.1, q_velocity=1e-3, r_measurement=1e-4)
+TUNED_EKF = EKFSettings(
+    wrench=True, q_force=10.0, q_torque=1.0, q_velocity=1e-3, r_measurement=1e-4
+)
 """The ``ekf`` baseline's settings: the wrench filter with the noise levels that
-``bench/tune_ekf.py`` picked on training episodes of the realistic world (the README's
-baselines section gives the grid and the scores); never tuned on evaluation seeds."""
+``bench/tune_ekf.py`` picked on 24 training episodes of the realistic world's dataset (the
+README's baselines section gives the grid and the scores); never tuned on evaluation seeds."""
