@@ -5,7 +5,7 @@ Usage::
 
     .venv/bin/python bench/bench_realistic.py --run RUN --out runs/bench_realistic
     .venv/bin/python bench/bench_realistic.py --run RUN --out OUT --envs 30 --trajs 20  # 600
-    .venv/bin/python bench/bench_realistic.py --out OUT --controllers nominal ekf oracle
+    .venv/bin/python bench/bench_realistic.py --out OUT --controllers nominal ekf rls oracle
 
 Each (controller, scenario) is one ``cadelac eval`` (library call, same defaults): chirp in
 direct mode on ``envs × trajs`` unseen payloads (evaluation seed 7, the data's is 0), the
@@ -44,7 +44,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--world", default="realistic", choices=("realistic", "ideal"))
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    ap.add_argument("--controllers", nargs="+", default=["nominal", "ekf", "oracle", "cadelac"])
+    ap.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["nominal", "ekf-paper", "ekf", "rls", "oracle", "cadelac"],
+    )
     ap.add_argument("--paper-mpc", action="store_true", help="also cadelac with the paper's MPC")
     args = ap.parse_args()
 
