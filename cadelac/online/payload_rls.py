@@ -4,28 +4,38 @@ The classical adaptive baseline to CaDeLaC (issue 15): what a roboticist would r
 instead of a learned model. A payload rigidly held by the hand only changes the inertial
 parameters of the last link, and rigid-body dynamics are linear in them:
 
-    tau_res = tau - RNEA_nom(q, qd, qdd) = Y_n(q, qd, qdd) pi + D qd + F sign(qd) + e     [N·m]
+    tau_res = tau - RNEA_nom(q, qd, qdd) = Y_n(q, qd, qdd) pi + D qd + F tanh(qd/v_s) + e  [N·m]
 
 ``Y_n`` (nq × 10) is the last joint's block of Pinocchio's joint-torque regressor
-(``pin.computeJointTorqueRegressor``), ``pi = (m, m c, I)`` the payload's dynamic parameters in
-Pinocchio's order, ``[m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` with ``h = m c``
-[kg·m] and ``I`` [kg·m²] the rotational inertia about the *joint frame's origin*. ``D``, ``F``
+(``pin.computeJointTorqueRegressor``) mapped into the hand (end-effector) frame, ``Y_n T``
+with ``T`` the linear map of a body's parameters from the hand frame to the joint frame
+(``SE3.act`` on an inertia is linear in them), so that ``pi = (m, m c, I)`` are the payload's
+dynamic parameters *in the hand frame*, in Pinocchio's order ``[m, h_x, h_y, h_z, I_xx, I_xy,
+I_yy, I_xz, I_yz, I_zz]``, ``h = m c`` [kg·m], ``I`` [kg·m²] about the hand frame's origin.
+The prior mean (no payload) then pulls a CoM that the motion cannot reveal towards the hand,
+where a grasped object is, rather than towards the wrist joint. ``D``, ``F``
 (diagonal, optional) are viscous [N·m·s/rad] and Coulomb [N·m] friction per joint: the nominal
-model has none, so without them friction would be read as payload (nuisance parameters).
+model has none, so without them friction would be read as payload (nuisance parameters). The
+Coulomb column is ``tanh(qd / v_s)`` rather than ``sign(qd)``: near rest the measured velocity's
+sign is the sensor noise's, which would feed the estimate noise (``v_s`` = ``coulomb_width``).
 
-Recursive least squares with exponential forgetting ``lambda`` (per sample) on
-``theta = [pi, diag D, diag F]``, one vector measurement of nq rows per sample:
+Exponentially weighted least squares with forgetting ``lambda`` (per sample) on
+``theta = [pi, diag D, diag F]`` and a Gaussian prior ``N(0, P0)`` (no payload, no friction)
+that is **not** forgotten, kept in information form:
 
-    S = lambda sigma² 1 + Phi P Phiᵀ,   K = P Phiᵀ S⁻¹
-    theta <- theta + K (y - Phi theta),  P <- (P - K Phi P) / lambda
+    A_k = lambda A_{k-1} + (1 - lambda) P0⁻¹ + Phi_kᵀ Phi_k / sigma²
+    b_k = lambda b_{k-1} + Phi_kᵀ y_k / sigma²,         theta_k = A_k⁻¹ b_k
 
-``sigma`` [N·m] is the measurement noise the gain assumes. Forgetting lets the estimate follow
-a payload change with time constant ``dt / (1 - lambda)``; against covariance wind-up while
-the arm is barely excited, the trace of ``P`` is capped. A payload change (pick or drop) shows
-as a jump of the prediction error: when the normalised innovation ``||y - Phi theta|| /
-(sigma sqrt(nq))`` stays above ``reset_threshold`` for ``reset_samples`` samples, the
-covariance is reset to its initial value (the estimate is kept), so the filter re-adapts at
-full speed instead of at the forgetting rate.
+``sigma`` [N·m] is the measurement noise assumed. Forgetting lets the estimate follow a payload
+change with time constant ``dt / (1 - lambda)``. Classical covariance-form RLS forgets the
+prior too, so directions the motion does not excite wind up without bound and wander: in
+pick-and-place the hand points down throughout, so the CoM's offset along gravity is seen by
+no gravity torque, and the estimate drifted to the CoM bound. Here ``A >= P0⁻¹`` always: an
+unexcited direction relaxes to the prior instead. A payload change (pick or drop) shows as a
+jump of the prediction error: when the normalised innovation ``||y - Phi theta|| / (sigma
+sqrt(nq))`` stays above ``reset_threshold`` for ``reset_samples`` samples, the data's
+information is dropped (``A = P0⁻¹``, ``b = P0⁻¹ theta``: the estimate is kept as the start), so
+the estimate re-adapts at once instead of at the forgetting rate.
 
 **Physical consistency.** The raw least-squares ``pi`` need not be a body. A payload is
 realisable exactly when its pseudo-inertia
@@ -39,10 +49,9 @@ inequalities. The internal state keeps the raw ``theta`` (projection inside the 
 would bias it).
 
 The MPC's payload model is a point mass at the hand (``Payload(mass, com)``, the oracle's
-model). :meth:`PayloadEstimate.point_mass` gives it from the estimate: ``m`` and
-``c = h / m`` moved into the end-effector frame; the rotational inertia about the CoM is
-estimated and reported but not passed on (exact for the point-mass payloads of the simulated
-scenarios).
+model). :meth:`PayloadEstimate.point_mass` gives it from the estimate: ``m`` and ``c = h / m``;
+the rotational inertia about the CoM is estimated and reported but not passed on (exact for
+the point-mass payloads of the simulated scenarios).
 
 Measured (``tests/online/test_payload_rls.py`` setting, the realistic world under the
 collection LQR on an excitation reference, default settings): 2.5, 1.0 and 3.8 kg payloads
@@ -55,6 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+import scipy.linalg
 
 from cadelac.config import bounded, check_fields
 from cadelac.robot.nominal import NominalModel
@@ -79,7 +89,8 @@ class RLSConfig:
             with a time constant of 4 s.
         noise_std: measurement noise sigma of the residual torque [N·m] the gain assumes.
         prior_scale: multiplies the prior standard deviations of the initial covariance.
-        max_trace: cap on trace(P) relative to trace(P0) (against wind-up), >= 1.
+        coulomb_width: velocity scale v_s of the smooth Coulomb column tanh(qd / v_s)
+            [rad/s].
         friction: also estimate viscous and Coulomb friction per joint.
         reset_threshold: normalised innovation [-] above which a sample counts as a jump;
             0 disables the reset.
@@ -92,9 +103,9 @@ class RLSConfig:
     forgetting: float = bounded(0.995, gt=0.0, le=1.0)
     noise_std: float = bounded(1.0, gt=0.0, le=1e3)
     prior_scale: float = bounded(1.0, gt=0.0, le=1e6)
-    max_trace: float = bounded(10.0, ge=1.0, le=1e12)
+    coulomb_width: float = bounded(0.05, gt=0.0, le=10.0)
     friction: bool = True
-    reset_threshold: float = bounded(6.0, ge=0.0, le=1e6)
+    reset_threshold: float = bounded(4.0, ge=0.0, le=1e6)
     reset_samples: int = bounded(3, ge=1, le=10_000)
     min_mass: float = bounded(0.05, ge=0.0, le=100.0)
     max_com: float = bounded(0.5, gt=0.0, le=10.0)
@@ -148,7 +159,7 @@ def project_consistent(pi: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PayloadEstimate:
-    """A consistent payload estimate in the last joint's frame.
+    """A consistent payload estimate in the hand (end-effector) frame.
 
     Attributes:
         pi: dynamic parameters (10,), physically consistent.
@@ -164,18 +175,31 @@ class PayloadEstimate:
     def mass(self) -> float:
         return float(self.pi[0])
 
-    def point_mass(self, ee_in_joint: pin.SE3, min_mass: float, max_com: float) -> Payload:
-        """The MPC's payload model: mass ``m`` at ``c = h / m``, expressed in the hand frame
-        (``ee_in_joint``: the hand frame's placement in the last joint's frame); CoM at the hand
-        origin below ``min_mass`` and clipped to ``max_com`` [m] from it."""
+    def point_mass(self, min_mass: float, max_com: float) -> Payload:
+        """The MPC's payload model: mass ``m`` at ``c = h / m`` [m] in the hand frame; CoM at
+        the hand origin below ``min_mass`` [kg] and clipped to ``max_com`` [m] from it."""
         m = max(self.mass, 0.0)
         if m < max(min_mass, 1e-12):
             return Payload(m, (0.0, 0.0, 0.0))
-        c_ee = ee_in_joint.actInv(self.pi[1:4] / m)
-        dist = float(np.linalg.norm(c_ee))
+        c = self.pi[1:4] / m
+        dist = float(np.linalg.norm(c))
         if dist > max_com:
-            c_ee = c_ee * (max_com / dist)
-        return Payload(m, (float(c_ee[0]), float(c_ee[1]), float(c_ee[2])))
+            c = c * (max_com / dist)
+        return Payload(m, (float(c[0]), float(c[1]), float(c[2])))
+
+
+def hand_to_joint_map(placement: pin.SE3) -> np.ndarray:
+    """``T`` (10, 10): a body's dynamic parameters in the joint frame from those in the hand
+    frame placed at ``placement`` (hand in joint). ``SE3.act`` on an inertia is linear in the
+    parameters; its columns are taken as differences about a unit body, because Pinocchio
+    cannot build an inertia of zero mass from parameters."""
+    base_pi = pin.Inertia(1.0, np.zeros(3), np.eye(3)).toDynamicParameters()
+    base = placement.act(pin.Inertia.FromDynamicParameters(base_pi)).toDynamicParameters()
+    cols = [
+        placement.act(pin.Inertia.FromDynamicParameters(base_pi + e)).toDynamicParameters() - base
+        for e in np.eye(N_INERTIAL)
+    ]
+    return np.column_stack(cols)
 
 
 class PayloadRLS:
@@ -197,32 +221,39 @@ class PayloadRLS:
         frame = model.frames[nominal.ee_frame_id]
         self.joint = int(frame.parentJoint)
         self.ee_in_joint: pin.SE3 = frame.placement
+        self._hand_to_joint = hand_to_joint_map(frame.placement)
         self._cols = slice(N_INERTIAL * (self.joint - 1), N_INERTIAL * self.joint)
         std = [_PRIOR_STD["mass"]] + [_PRIOR_STD["first"]] * 3 + [_PRIOR_STD["inertia"]] * 6
         if self.config.friction:
             std += [_PRIOR_STD["viscous"]] * self.nq + [_PRIOR_STD["coulomb"]] * self.nq
         self.P0 = np.diag(np.square(np.asarray(std) * self.config.prior_scale))
-        self._trace_cap = self.config.max_trace * float(np.trace(self.P0))
+        self._A0 = np.linalg.inv(self.P0)
         self.n_params = len(std)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self.reset()
 
     def reset(self) -> None:
-        """Forget everything: no payload, no friction, the prior covariance."""
+        """Forget everything: no payload, no friction, the prior."""
         self.theta = np.zeros(self.n_params)
-        self.P = self.P0.copy()
+        self._A = self._A0.copy()
+        self._b = np.zeros(self.n_params)
         self._jumps = 0
         self.resets = 0
         self.samples = 0
         self._prev = None
 
+    @property
+    def P(self) -> np.ndarray:
+        """The posterior covariance ``A⁻¹`` of ``theta`` (n_params, n_params)."""
+        return np.linalg.inv(self._A)
+
     # --- the regression ---------------------------------------------------------------------
     def regressor(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """``Phi`` (nq, n_params): the payload's regressor block, then the friction columns."""
         Y = pin.computeJointTorqueRegressor(self.nominal.model, self._data, q, qd, qdd)
-        blocks = [np.asarray(Y)[:, self._cols]]
+        blocks = [np.asarray(Y)[:, self._cols] @ self._hand_to_joint]
         if self.config.friction:
-            blocks += [np.diag(qd), np.diag(np.sign(qd))]
+            blocks += [np.diag(qd), np.diag(np.tanh(qd / self.config.coulomb_width))]
         return np.hstack(blocks)
 
     def update(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau_res: np.ndarray) -> None:
@@ -238,22 +269,19 @@ class PayloadRLS:
         cfg = self.config
         Phi = self.regressor(q, qd, qdd)
         innovation = tau_res - Phi @ self.theta
-        PPt = self.P @ Phi.T
-        S = cfg.forgetting * cfg.noise_std**2 * np.eye(self.nq) + Phi @ PPt
-        K = np.linalg.solve(S, PPt.T).T
-        self.theta = self.theta + K @ innovation
-        P = (self.P - K @ PPt.T) / cfg.forgetting
-        P = 0.5 * (P + P.T)
-        trace = float(np.trace(P))
-        if trace > self._trace_cap:
-            P *= self._trace_cap / trace
-        self.P = P
+        lam, w = cfg.forgetting, 1.0 / cfg.noise_std**2
+        A = lam * self._A + (1.0 - lam) * self._A0 + w * (Phi.T @ Phi)
+        b = lam * self._b + w * (Phi.T @ tau_res)
+        self._A, self._b = 0.5 * (A + A.T), b
+        # A >= P0⁻¹ > 0, so the Cholesky solve never fails.
+        self.theta = scipy.linalg.cho_solve(scipy.linalg.cho_factor(self._A), self._b)
         self.samples += 1
         if cfg.reset_threshold > 0.0:
             score = float(np.linalg.norm(innovation)) / (cfg.noise_std * np.sqrt(self.nq))
             self._jumps = self._jumps + 1 if score > cfg.reset_threshold else 0
             if self._jumps >= cfg.reset_samples:
-                self.P = self.P0.copy()
+                self._A = self._A0.copy()
+                self._b = self._A0 @ self.theta
                 self._jumps = 0
                 self.resets += 1
 
@@ -286,4 +314,4 @@ class PayloadRLS:
     def payload(self) -> Payload:
         """The estimate as the MPC's point-mass payload model."""
         cfg = self.config
-        return self.estimate().point_mass(self.ee_in_joint, cfg.min_mass, cfg.max_com)
+        return self.estimate().point_mass(cfg.min_mass, cfg.max_com)

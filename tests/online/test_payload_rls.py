@@ -47,7 +47,8 @@ def test_recovers_a_rigid_payload_and_friction_from_noise_free_samples(
     rng = np.random.default_rng(0)
     I_c = np.array([[0.02, 0.003, -0.001], [0.003, 0.015, 0.002], [-0.001, 0.002, 0.01]])
     body = pin.Inertia(1.7, np.array([0.03, -0.05, 0.12]), I_c)
-    truth = body.toDynamicParameters()
+    hand = nominal.model.frames[nominal.ee_frame_id].placement
+    truth = hand.actInv(body).toDynamicParameters()  # the estimate is in the hand frame
     D = np.array([0.2, 0.25, 0.18, 0.22, 0.1, 0.12, 0.08])
     F = np.array([1.1, 1.0, 0.9, 0.8, 0.5, 0.4, 0.25])
     model, data = _loaded(nominal, body)
@@ -58,7 +59,7 @@ def test_recovers_a_rigid_payload_and_friction_from_noise_free_samples(
         qd = rng.uniform(-1.5, 1.5, nominal.nq)
         qdd = rng.uniform(-5.0, 5.0, nominal.nq)
         tau_res = pin.rnea(model, data, q, qd, qdd) - nominal.rnea(q, qd, qdd)
-        rls.update(q, qd, qdd, tau_res + D * qd + F * np.sign(qd))
+        rls.update(q, qd, qdd, tau_res + D * qd + F * np.tanh(qd / 0.05))
     est = rls.estimate()
     assert est.raw_consistent
     np.testing.assert_allclose(est.pi, truth, rtol=1e-3, atol=1e-3 * np.abs(truth).max())
