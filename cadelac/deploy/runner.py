@@ -47,7 +47,14 @@ from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import DatasetAttrs, write_log
 from cadelac.io.paths import check_output_dir
 from cadelac.policies import check_option_names, check_policy_options, policy_class
-from cadelac.results import RESULTS_FILE, RESULTS_FORMAT, aggregate, episode_metrics, timing_stats
+from cadelac.results import (
+    RESULTS_FILE,
+    RESULTS_FORMAT,
+    aggregate,
+    episode_metrics,
+    timing_stats,
+)
+from cadelac.results import summary as interval_summary
 from cadelac.robot import NominalModel, get_robot
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.sim.world import SimConfig, World
@@ -647,6 +654,9 @@ def _write(
         "aggregate": (attempt("aggregate", lambda: aggregate(per_episode)) or {})
         if per_episode
         else {},
+        "intervals": attempt("intervals", lambda: interval_summary(per_episode))
+        if per_episode
+        else None,
         "timing_ms": {
             "total": timing_stats(total[np.isfinite(total)], deadline),
             "model": timing_stats(model[np.isfinite(model)], deadline),

@@ -14,7 +14,7 @@ The control period itself is :func:`cadelac.closed_loop.run_closed_loop`, the lo
 (:data:`~cadelac.closed_loop.EVAL_DIVERGENCE`: non-finite state, |qd| > 20 rad/s, a joint
 more than 0.5 rad beyond its limits) stops and is reported as diverged, with the samples
 recorded until the last one before the divergence (the period that blew up is not scored).
-Its metrics are those of the part it ran; :mod:`cadelac.evaluate.statistics` and ``compare``
+Its metrics are those of the part it ran; :mod:`cadelac.results.statistics` and ``compare``
 keep diverged episodes out of the subset on which controllers are compared.
 
 An episode with a swinging payload (``EpisodeSpec.pendulum``) needs a world built with

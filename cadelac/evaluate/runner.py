@@ -49,7 +49,14 @@ from cadelac.procs import (
     terminate_as_interrupt,
     worker_pool,
 )
-from cadelac.results import RESULTS_FILE, RESULTS_FORMAT, aggregate, episode_metrics, timing_stats
+from cadelac.results import (
+    RESULTS_FILE,
+    RESULTS_FORMAT,
+    aggregate,
+    episode_metrics,
+    timing_stats,
+)
+from cadelac.results import summary as interval_summary
 from cadelac.robot import NominalModel, get_robot
 from cadelac.scenarios import ScenarioConfig, available_scenarios, make_episodes
 from cadelac.sim.world import ArmSim, SimConfig
@@ -243,6 +250,7 @@ def evaluate(
         "config": config.to_dict(),
         "joint_names": list(spec.joint_names),
         "aggregate": aggregate(per_episode),
+        "intervals": interval_summary(per_episode),
         "timing_ms": {
             "total": timing_stats(total, deadline),
             "model": timing_stats(model, deadline),

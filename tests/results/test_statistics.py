@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadelac.evaluate.statistics import (
+from cadelac.results.statistics import (
     bootstrap_mean,
     common_subset,
     divergence_rate,
@@ -95,3 +95,25 @@ def test_intervals_of_episode_dicts_and_separation() -> None:
 def test_bad_inputs_are_refused(call, message: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_summary_has_all_and_finished_episodes() -> None:
+    from cadelac.results import aggregate, summary
+
+    def ep(name: str, ee: float, div: bool) -> dict:
+        return {
+            "name": name,
+            "diverged": div,
+            "fallbacks": 0,
+            "ee_rmse": ee,
+            **{k: [ee] * 7 for k in ("position_rmse", "velocity_rmse", "residual_rmse")},
+            "residual_rms_actual": [1.0] * 7,
+        }
+
+    eps = [ep("a", 0.1, False), ep("b", 0.3, False), ep("c", 5.0, True)]
+    s = summary(eps)
+    assert s["all"]["ee_rmse"]["value"] == pytest.approx(aggregate(eps)["ee_rmse"])
+    assert s["finished"]["episodes"] == 2
+    assert s["finished"]["ee_rmse"]["value"] == pytest.approx(0.2)
+    assert s["finished"]["ee_rmse"]["high"] <= 0.3  # the diverged episode is not in it
+    assert summary([ep("x", 1.0, True)])["finished"] is None

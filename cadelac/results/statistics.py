@@ -176,3 +176,29 @@ def intervals(
         key: bootstrap_mean([e[key] for e in episodes], resamples=resamples, level=level, seed=seed)
         for key in metrics
     }
+
+
+def summary(
+    episodes: Sequence[Mapping[str, Any]],
+    *,
+    resamples: int = DEFAULT_RESAMPLES,
+    level: float = DEFAULT_LEVEL,
+    seed: int = DEFAULT_SEED,
+) -> dict[str, Any]:
+    """The ``intervals`` entry of ``eval_results.json``: bootstrap intervals of every metric
+    of :data:`METRICS` over all episodes (``all``, the figure ``aggregate`` gives) and over the
+    episodes that did not diverge (``finished``, with their count; ``None`` when every episode
+    diverged), as plain data (``{"value", "low", "high"}`` per metric)."""
+    finished = [e for e in episodes if not bool(e["diverged"])]
+
+    def plain(eps: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        found = intervals(eps, resamples=resamples, level=level, seed=seed)
+        return {k: v.to_dict() for k, v in found.items()}
+
+    return {
+        "level": level,
+        "resamples": resamples,
+        "seed": seed,
+        "all": plain(episodes) if episodes else None,
+        "finished": {"episodes": len(finished), **plain(finished)} if finished else None,
+    }
