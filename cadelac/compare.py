@@ -1,9 +1,18 @@
 """``compare``: the paper's tables and figures from any set of evaluation outputs.
 
 Reads ``eval_results.json`` (and ``episodes.h5`` for the figures) of each directory, groups
-them by scenario, and writes ``report.md``, ``*.csv`` tables and PNG figures. In every table
-the best controller per column is marked (``**bold**`` in Markdown, ``*`` in CSV).
-End-effector RMSE reduction against the nominal MPC is ``100 (1 - e_ctrl / e_nominal)`` [%].
+them by scenario, and writes ``report.md``, ``*.csv`` tables and PNG figures.
+
+Controllers are compared on the same episodes only: per scenario, the *common subset* of
+episodes that every compared controller ran without diverging
+(:func:`cadelac.results.statistics.common_subset`). Every tracking and residual figure is the
+mean over that subset with its 95 % percentile-bootstrap interval (seeded, so a report is
+reproducible); a table of episodes and divergences per controller gives the subset's size and
+the all-episodes end-effector error beside it. End-effector RMSE reduction against the
+nominal MPC is ``100 (1 - mean e_ctrl / mean e_nominal)`` [%] on the subset, with a *paired*
+bootstrap interval. A controller is marked best in a column (``**bold**`` in Markdown, ``*``
+in CSV) only where its interval lies wholly below the next best's: overlapping intervals mark
+nobody.
 
 Every results file is checked against ``docs/eval_results.md`` before anything is written
 (:func:`check_results`), and the outputs are rendered into a staging directory and moved
@@ -21,7 +30,7 @@ import re
 import shutil
 import tempfile
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -32,6 +41,15 @@ import numpy as np
 from cadelac.errors import CadelacError
 from cadelac.io.atomic import commit
 from cadelac.results import RESULTS_FILE, RESULTS_FORMAT
+from cadelac.results.statistics import (
+    DEFAULT_LEVEL,
+    DEFAULT_RESAMPLES,
+    DEFAULT_SEED,
+    bootstrap_mean,
+    common_subset,
+    paired_reduction,
+    select,
+)
 
 RESULTS_VERSION = 1
 """Newest ``version`` of ``eval_results.json`` this code reads."""
@@ -41,22 +59,39 @@ LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")
 
 @dataclass
 class Table:
+    """One table of a scenario: a row of values per controller, optionally with intervals.
+
+    Attributes:
+        low, high: per controller the interval's bounds, column by column (empty: no
+            intervals, and then the best value is marked whatever the spread).
+        note: a line printed under the title (the subset the values are computed on).
+        ranked: only the first ``ranked`` columns get a best mark (None: all).
+    """
+
     title: str
     columns: list[str]
     rows: dict[str, list[float]]  # controller -> values
     lower_is_better: bool = True
     unit: str = ""
     paper_rows: dict[str, list[float]] = field(default_factory=dict)
-    excluded: set[str] = field(default_factory=set)  # controllers with diverged episodes
-    ranked: int | None = None  # only the first `ranked` columns get a best mark
+    excluded: set[str] = field(default_factory=set)  # controllers never marked best
+    ranked: int | None = None
+    low: dict[str, list[float]] = field(default_factory=dict)
+    high: dict[str, list[float]] = field(default_factory=dict)
+    note: str = ""
 
     def __post_init__(self) -> None:
         self.paper_rows = {k: v for k, v in self.paper_rows.items() if isinstance(v, list)}
 
+    def has_interval(self, controller: str) -> bool:
+        return controller in self.low and controller in self.high
+
     def best(self) -> list[str | None]:
-        """Best controller per column; controllers with diverged episodes never win (their
-        metrics cover only the samples before divergence)."""
+        """Best controller per column, or None. With intervals, the best value is marked only
+        when its interval separates from the runner-up's (lies wholly below it, or above for
+        ``lower_is_better=False``); a single controller then has nothing to beat."""
         out: list[str | None] = []
+        sign = 1.0 if self.lower_is_better else -1.0
         for j in range(len(self.columns)):
             if self.ranked is not None and j >= self.ranked:
                 out.append(None)
@@ -69,8 +104,21 @@ class Table:
             if not vals:
                 out.append(None)
                 continue
-            pick = min if self.lower_is_better else max
-            out.append(pick(vals, key=lambda k: vals[k]))
+            order = sorted(vals, key=lambda k: sign * vals[k])
+            first = order[0]
+            with_ci = [k for k in order if self.has_interval(k)]
+            if with_ci:
+                if len(order) < 2 or not all(self.has_interval(k) for k in order[:2]):
+                    out.append(None)
+                    continue
+                second = order[1]
+                if self.lower_is_better:
+                    separated = self.high[first][j] < self.low[second][j]
+                else:
+                    separated = self.low[first][j] > self.high[second][j]
+                out.append(first if separated else None)
+            else:
+                out.append(first)
         return out
 
 
@@ -294,8 +342,28 @@ def paper_tables() -> dict[str, Any]:
     return json.loads(resources.files("cadelac").joinpath("paper/tables.json").read_text())
 
 
+_INTERVAL_NOTE = (
+    f"mean and {round(100 * DEFAULT_LEVEL)} % bootstrap interval over episodes "
+    f"({DEFAULT_RESAMPLES} resamples, seed {DEFAULT_SEED})"
+)
+
+
+def _subset_means(
+    episodes: Sequence[Mapping[str, Any]], key: str
+) -> tuple[list[float], list[float], list[float]]:
+    """Mean and interval of an episode metric (per joint or scalar) as lists."""
+    iv = bootstrap_mean([e[key] for e in episodes])
+    return (
+        np.atleast_1d(iv.value).tolist(),
+        np.atleast_1d(iv.low).tolist(),
+        np.atleast_1d(iv.high).tolist(),
+    )
+
+
 def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
-    """Per scenario: residual RMSE, position/velocity RMSE, timing and EE reduction tables."""
+    """Per scenario: episodes and divergences, residual RMSE, position/velocity RMSE, timing
+    and EE reduction tables, each tracking/residual figure on the common subset of episodes
+    with its interval (see the module docstring)."""
     by_scn: dict[str, dict[str, dict[str, Any]]] = defaultdict(dict)
     for r in results:
         by_scn[f"{r['scenario']} ({r['mode']})"][r["controller"]] = r
@@ -303,26 +371,46 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
     out: dict[str, list[Table]] = {}
     for scn, ctrls in sorted(by_scn.items()):
         joints = [f"q{i + 1}" for i in range(len(next(iter(ctrls.values()))["joint_names"]))]
-        agg = {c: r["aggregate"] for c, r in ctrls.items()}
+        names = common_subset({c: r["episodes"] for c, r in ctrls.items()})
+        n_max = max(len(r["episodes"]) for r in ctrls.values())
+        subset = {c: select(r["episodes"], names) for c, r in ctrls.items()} if names else {}
+        note = (
+            f"common subset: {len(names)} of {n_max} episodes (none of the {len(ctrls)} "
+            f"controllers diverged in them); {_INTERVAL_NOTE}"
+            if names
+            else "no episode that every controller finished: means over each controller's "
+            "own episodes, diverged ones included (no interval, no comparison)"
+        )
         tabs = [
             Table(
-                "residual-torque RMSE",
-                joints,
-                {c: a["residual_rmse"] for c, a in agg.items()},
-                unit="N·m",
-            ),
-            Table(
-                "position tracking RMSE",
-                joints,
-                {c: a["position_rmse"] for c, a in agg.items()},
-                unit="rad",
-            ),
-            Table(
-                "velocity tracking RMSE",
-                joints,
-                {c: a["velocity_rmse"] for c, a in agg.items()},
-                unit="rad/s",
-            ),
+                "episodes and divergence",
+                ["episodes", "diverged", "diverged [%]", "EE RMSE, all episodes [mm]"],
+                {
+                    c: [
+                        float(r["aggregate"]["episodes"]),
+                        float(r["aggregate"]["diverged"]),
+                        100.0 * r["aggregate"]["diverged"] / r["aggregate"]["episodes"],
+                        1e3 * r["aggregate"]["ee_rmse"],
+                    ]
+                    for c, r in ctrls.items()
+                },
+                ranked=0,
+                note=f"the common subset below: {len(names)} of {n_max} episodes",
+            )
+        ]
+        for title, key, unit in (
+            ("residual-torque RMSE", "residual_rmse", "N·m"),
+            ("position tracking RMSE", "position_rmse", "rad"),
+            ("velocity tracking RMSE", "velocity_rmse", "rad/s"),
+        ):
+            t = Table(title, joints, {}, unit=unit, note=note)
+            for c, r in ctrls.items():
+                if names:
+                    t.rows[c], t.low[c], t.high[c] = _subset_means(subset[c], key)
+                else:
+                    t.rows[c] = list(r["aggregate"][key])
+            tabs.append(t)
+        tabs.append(
             Table(
                 "controller time",
                 ["t_total p50", "t_model p50", "t_total p99", "misses"],
@@ -336,8 +424,9 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                     for c, r in ctrls.items()
                 },
                 unit="ms",
-            ),
-        ]
+                note="percentiles over all control steps of all episodes",
+            )
+        )
         # The paper's rows beside ours: the simulation study for chirp, the (hardware)
         # pick-and-place experiment for pick-place.
         sources = {
@@ -346,37 +435,45 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
         }.get(scn.split(" ", 1)[0])
         if sources is not None:
             for t, rows in zip(
-                tabs,
+                tabs[1:4],
                 (
                     paper[sources[0]],
                     paper[sources[1]]["position"],
                     paper[sources[1]]["velocity"],
                 ),
-                strict=False,
+                strict=True,
             ):
                 t.paper_rows = {k: v for k, v in rows.items() if isinstance(v, list)}
-        diverged = {c for c, a in agg.items() if a["diverged"] > 0}
-        for t in tabs:
-            t.excluded = diverged
-        if "nominal" in agg:
-            base = agg["nominal"]["ee_rmse"]
-            tabs.append(
-                Table(
-                    "end-effector RMSE and reduction vs nominal MPC",
-                    ["EE RMSE [mm]", "reduction [%]", "diverged"],
-                    {
-                        c: [
-                            1e3 * a["ee_rmse"],
-                            100.0 * (1.0 - a["ee_rmse"] / base) if base > 0 else 0.0,
-                            float(a["diverged"]),
-                        ]
-                        for c, a in agg.items()
-                    },
-                    unit="",
-                    excluded=diverged,
-                    ranked=1,
-                )
+        if not names:
+            for t in tabs:
+                t.excluded = set(ctrls)  # nothing is comparable
+        if "nominal" in ctrls:
+            ee = Table(
+                "end-effector RMSE and reduction vs nominal MPC",
+                ["EE RMSE [mm]", "reduction [%]"],
+                {},
+                ranked=1,
+                note=note,
             )
+            for c, r in ctrls.items():
+                if names:
+                    e = [x["ee_rmse"] for x in subset[c]]
+                    base = [x["ee_rmse"] for x in subset["nominal"]]
+                    mm = bootstrap_mean(1e3 * np.asarray(e))
+                    red = (
+                        paired_reduction(e, base)
+                        if float(np.mean(base)) > 0.0
+                        else bootstrap_mean(np.zeros(len(e)))
+                    )
+                    ee.rows[c] = [float(mm.value), 100.0 * float(red.value)]
+                    ee.low[c] = [float(mm.low), 100.0 * float(red.low)]
+                    ee.high[c] = [float(mm.high), 100.0 * float(red.high)]
+                else:
+                    a, b = r["aggregate"]["ee_rmse"], ctrls["nominal"]["aggregate"]["ee_rmse"]
+                    ee.rows[c] = [1e3 * a, 100.0 * (1.0 - a / b) if b > 0 else 0.0]
+            if not names:
+                ee.excluded = set(ctrls)
+            tabs.append(ee)
         out[scn] = tabs
     return out
 
@@ -385,21 +482,32 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}" if np.isfinite(v) else "—"
 
 
+def _cell(t: Table, c: str, j: int) -> str:
+    v = t.rows[c][j]
+    if t.has_interval(c) and np.isfinite(v):
+        return f"{_fmt(v)} ({_fmt(t.low[c][j])}–{_fmt(t.high[c][j])})"
+    return _fmt(v)
+
+
 def write_markdown(tables: dict[str, list[Table]], path: Path, figures: list[str]) -> None:
     lines = ["# CaDeLaC comparison", ""]
     for scn, tabs in tables.items():
         lines += [f"## {scn}", ""]
         for t in tabs:
             unit = f" [{t.unit}]" if t.unit else ""
+            lines += [f"### {t.title}{unit}", ""]
+            if t.note:
+                lines += [f"_{t.note}_", ""]
             lines += [
-                f"### {t.title}{unit}",
-                "",
                 "| controller | " + " | ".join(t.columns) + " |",
                 "|---" * (len(t.columns) + 1) + "|",
             ]
             best = t.best()
-            for c, vals in sorted(t.rows.items()):
-                cells = [f"**{_fmt(v)}**" if best[j] == c else _fmt(v) for j, v in enumerate(vals)]
+            for c in sorted(t.rows):
+                cells = [
+                    f"**{_cell(t, c, j)}**" if best[j] == c else _cell(t, c, j)
+                    for j in range(len(t.columns))
+                ]
                 lines.append(f"| {c} | " + " | ".join(cells) + " |")
             for c, vals in t.paper_rows.items():
                 lines.append(f"| paper: {c} | " + " | ".join(_fmt(v) for v in vals) + " |")
@@ -410,6 +518,9 @@ def write_markdown(tables: dict[str, list[Table]], path: Path, figures: list[str
 
 
 def write_csv(tables: dict[str, list[Table]], out_dir: Path) -> list[Path]:
+    """One CSV per scenario: per table its title and unit, a header, one row per controller
+    (a best value carries a ``*``), then, for tables with intervals, the rows
+    ``CONTROLLER low`` and ``CONTROLLER high``."""
     paths = []
     for scn, tabs in tables.items():
         slug = scn.replace(" ", "_").replace("(", "").replace(")", "")
@@ -424,6 +535,10 @@ def write_csv(tables: dict[str, list[Table]], out_dir: Path) -> list[Path]:
                     w.writerow(
                         [c] + [f"{v:.6g}{'*' if best[j] == c else ''}" for j, v in enumerate(vals)]
                     )
+                for c in sorted(t.rows):
+                    if t.has_interval(c):
+                        w.writerow([f"{c} low"] + [f"{v:.6g}" for v in t.low[c]])
+                        w.writerow([f"{c} high"] + [f"{v:.6g}" for v in t.high[c]])
                 for c, vals in t.paper_rows.items():
                     w.writerow([f"paper:{c}", *vals])
                 w.writerow([])

@@ -56,9 +56,11 @@ def results(eval_dirs: list[Path]) -> dict[str, dict[str, Any]]:
 
 
 def markdown_table(text: str, section: str, title: str) -> dict[str, list[str]]:
-    """Rows (controller -> cells) of the Markdown table ``title`` under ``## section``."""
+    """Rows (controller -> cells) of the Markdown table ``title`` under ``## section``
+    (after its italic note line, if any)."""
     body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
-    block = body.split(f"### {title}", 1)[1].split("\n\n", 2)[1]
+    paragraphs = body.split(f"### {title}", 1)[1].split("\n\n")[1:]
+    block = next(p for p in paragraphs if p.startswith("|"))
     rows = {}
     for line in block.splitlines()[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
@@ -83,35 +85,74 @@ def test_report_csv_and_figures_exist(report: Path) -> None:
         assert f"]({p})" in text
 
 
-def test_best_per_column_is_marked(report: Path, eval_dirs: list[Path]) -> None:
+def value(cell: str) -> float:
+    """The mean of a cell ``**0.0155 (0.0142–0.0169)**`` (bold and interval stripped)."""
+    return float(cell.strip("*").split(" ", 1)[0])
+
+
+def test_tables_are_means_on_the_common_subset_with_intervals(
+    report: Path, eval_dirs: list[Path]
+) -> None:
     res = results(eval_dirs)
     text = (report / "report.md").read_text()
+    tables = {t.title: t for t in build_tables(load_results(eval_dirs))["chirp (direct)"]}
     for title, key in [
-        ("position tracking RMSE [rad]", "position_rmse"),
-        ("velocity tracking RMSE [rad/s]", "velocity_rmse"),
-        ("residual-torque RMSE [N·m]", "residual_rmse"),
+        ("position tracking RMSE", "position_rmse"),
+        ("velocity tracking RMSE", "velocity_rmse"),
+        ("residual-torque RMSE", "residual_rmse"),
     ]:
-        rows = markdown_table(text, "chirp (direct)", title)
+        t = tables[title]
+        rows = markdown_table(text, "chirp (direct)", f"{title} [{t.unit}]")
         assert set(CONTROLLERS) <= set(rows)
-        for j in range(7):
-            values = {c: res[c]["aggregate"][key][j] for c in CONTROLLERS}
-            best = min(values, key=lambda c: values[c])
-            for c in CONTROLLERS:
-                assert rows[c][j].startswith("**") == (c == best), (title, j, rows[c][j])
-            # Paper rows are never marked.
-            paper_cells = [x for k, v in rows.items() if k.startswith("paper") for x in v]
-            assert len(paper_cells) == 21 and not any(x.startswith("**") for x in paper_cells)
-    # The same marks in the CSV ("*" suffix).
+        best = t.best()
+        for c in CONTROLLERS:
+            # Nothing diverged here, so the common subset is every episode.
+            np.testing.assert_allclose(t.rows[c], res[c]["aggregate"][key], rtol=1e-12)
+            assert np.all(np.asarray(t.low[c]) <= t.rows[c])
+            assert np.all(np.asarray(t.rows[c]) <= t.high[c])
+            for j in range(7):
+                assert value(rows[c][j]) == pytest.approx(t.rows[c][j], rel=1e-3)
+                assert rows[c][j].startswith("**") == (best[j] == c), (title, j, rows[c][j])
+        # Paper rows are never marked.
+        paper_cells = [x for k, v in rows.items() if k.startswith("paper") for x in v]
+        assert len(paper_cells) == 21 and not any(x.startswith("**") for x in paper_cells)
+    assert "common subset: 2 of 2 episodes" in text
+    # The CSV: the same means, marks, and the interval rows.
     with (report / "chirp_direct.csv").open() as f:
         lines = list(csv.reader(f))
     i = lines.index(["position tracking RMSE", "rad"])
-    csv_rows = {r[0]: r[1:] for r in lines[i + 2 : i + 2 + len(CONTROLLERS)]}
-    for j in range(7):
-        values = {c: res[c]["aggregate"]["position_rmse"][j] for c in CONTROLLERS}
-        best = min(values, key=lambda c: values[c])
-        assert [c for c in CONTROLLERS if csv_rows[c][j].endswith("*")] == [best]
-        for c in CONTROLLERS:
-            assert float(csv_rows[c][j].rstrip("*")) == pytest.approx(values[c], rel=1e-5)
+    block = {r[0]: r[1:] for r in lines[i + 2 : i + 2 + 3 * len(CONTROLLERS)]}
+    t = tables["position tracking RMSE"]
+    for c in CONTROLLERS:
+        got = [float(x.rstrip("*")) for x in block[c]]
+        np.testing.assert_allclose(got, t.rows[c], rtol=1e-5)
+        np.testing.assert_allclose([float(x) for x in block[f"{c} low"]], t.low[c], rtol=1e-5)
+        np.testing.assert_allclose([float(x) for x in block[f"{c} high"]], t.high[c], rtol=1e-5)
+
+
+def test_best_is_marked_only_where_intervals_separate() -> None:
+    t = Table(
+        "x",
+        ["separate", "overlap", "alone"],
+        {"a": [1.0, 1.0, 1.0], "b": [2.0, 1.2, float("nan")]},
+        low={"a": [0.9, 0.8, 0.9], "b": [1.5, 1.0, float("nan")]},
+        high={"a": [1.1, 1.1, 1.1], "b": [2.5, 1.4, float("nan")]},
+    )
+    assert t.best() == ["a", None, None]
+
+
+def test_a_diverged_episode_leaves_the_common_subset(eval_dirs: list[Path]) -> None:
+    loaded = load_results(eval_dirs[:3])
+    by = {r["controller"]: r for r in loaded}
+    first = by["nominal"]["episodes"][0]["name"]
+    by["nominal"]["episodes"][0]["diverged"] = True
+    tables = {t.title: t for t in build_tables(loaded)["chirp (direct)"]}
+    kept = [e for e in by["oracle"]["episodes"] if e["name"] != first]
+    np.testing.assert_allclose(
+        tables["position tracking RMSE"].rows["oracle"],
+        np.mean([e["position_rmse"] for e in kept], axis=0),
+    )
+    assert "common subset: 1 of 2 episodes" in tables["position tracking RMSE"].note
 
 
 def test_ee_reduction_against_nominal(report: Path, eval_dirs: list[Path]) -> None:
@@ -124,17 +165,20 @@ def test_ee_reduction_against_nominal(report: Path, eval_dirs: list[Path]) -> No
     )
     for c in CONTROLLERS:
         e = res[c]["aggregate"]["ee_rmse"]
-        mm, red, n_div = (float(v.strip("*")) for v in rows[c])
-        assert n_div == res[c]["aggregate"]["diverged"]
+        mm, red = (value(v) for v in rows[c])
         assert mm == pytest.approx(1e3 * e, rel=1e-3)
         assert red == pytest.approx(100.0 * (1.0 - e / e_nom), rel=1e-3, abs=1e-3)
-    assert float(rows["nominal"][1]) == 0.0
+    assert value(rows["nominal"][1]) == 0.0
     # The oracle knows the payload: it must reduce the EE error a lot here.
-    assert float(rows["oracle"][1]) > 50.0
-    # Only the EE column is marked, not the reduction.
+    assert value(rows["oracle"][1]) > 50.0
+    # Only the EE column can be marked, not the reduction.
     assert not any(r[1].startswith("**") for r in rows.values())
-    best = min(CONTROLLERS, key=lambda c: res[c]["aggregate"]["ee_rmse"])
-    assert rows[best][0].startswith("**")
+    div = markdown_table(
+        (report / "report.md").read_text(), "chirp (direct)", "episodes and divergence"
+    )
+    for c in CONTROLLERS:
+        assert value(div[c][0]) == res[c]["aggregate"]["episodes"]
+        assert value(div[c][1]) == res[c]["aggregate"]["diverged"]
 
 
 def test_chirp_tables_carry_the_paper_rows(report: Path) -> None:
