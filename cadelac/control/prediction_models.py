@@ -127,7 +127,9 @@ class OraclePrediction(PredictionModel):
         if not isinstance(payload, Payload):
             raise ConfigError(f"payload must be a Payload, got {type(payload).__name__}")
         self.payload = payload
-        self._gravity = self.ode.nominal.with_payload(payload)
+        # Built on first use (the PD fallback): a loaded Pinocchio model is a URDF parse,
+        # too slow for a payload that changes every step (the ``rls`` policy).
+        self._gravity: NominalModel | None = None
 
     def parameters(
         self, *, z: np.ndarray | None = None, tau_ext: np.ndarray | None = None
@@ -137,6 +139,8 @@ class OraclePrediction(PredictionModel):
         return self.ode.layout.pack(payload=self.payload)
 
     def gravity_model(self) -> NominalModel:
+        if self._gravity is None:
+            self._gravity = self.ode.nominal.with_payload(self.payload)
         return self._gravity
 
 

@@ -114,6 +114,13 @@ class RLSConfig:
         check_fields(self)
 
 
+def point_mass_parameters(payload: Payload) -> np.ndarray:
+    """Dynamic parameters (10,) of a point-mass payload in the hand frame: ``m``, ``m c`` and
+    ``I = m (|c|² 1 - c cᵀ)`` about the hand origin."""
+    c = payload.com_array
+    return np.asarray(pin.Inertia(payload.mass, c, np.zeros((3, 3))).toDynamicParameters())
+
+
 def pseudo_inertia(pi: np.ndarray) -> np.ndarray:
     """``J(pi)`` (4, 4) of dynamic parameters ``pi`` (10,) in Pinocchio's order."""
     m, h = pi[0], pi[1:4]
@@ -297,6 +304,14 @@ class PayloadRLS:
             res = residual_sample(self.nominal, q0, qd0, qd, tau_prev, dt)
             self.update(q0, qd0, (qd - qd0) / dt, res)
         self._prev = (np.array(q, dtype=float), np.array(qd, dtype=float))
+
+    def payload_torque(
+        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, pi: np.ndarray
+    ) -> np.ndarray:
+        """``Y_n T pi`` (nq,) [N·m]: the torque a payload of parameters ``pi`` (hand frame) adds
+        at ``(q, qd, qdd)``, i.e. ``RNEA_loaded - RNEA_nominal`` without building the loaded
+        model."""
+        return self.regressor(q, qd, qdd)[:, :N_INERTIAL] @ pi
 
     # --- the estimate -----------------------------------------------------------------------
     @property

@@ -25,7 +25,7 @@ import numpy as np
 from cadelac.control.controllers import oracle_mpc
 from cadelac.control.prediction_models import OraclePrediction
 from cadelac.errors import CadelacError, ConfigError
-from cadelac.online.payload_rls import PayloadRLS, RLSConfig
+from cadelac.online.payload_rls import PayloadRLS, RLSConfig, point_mass_parameters
 from cadelac.policies.base import PolicyContext
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
@@ -74,7 +74,7 @@ class RLSMPCPolicy(MPCPolicy):
         assert isinstance(model, OraclePrediction)
         self._model = model
         self._payload = NO_PAYLOAD
-        self._loaded = self.nominal
+        self._pi = point_mass_parameters(NO_PAYLOAD)
 
     @classmethod
     def check_options(cls, options: Mapping[str, Any], *, dt: float, horizon: int) -> None:
@@ -89,7 +89,7 @@ class RLSMPCPolicy(MPCPolicy):
     def _set(self, payload: Payload) -> None:
         if payload != self._payload:
             self._payload = payload
-            self._loaded = self.nominal.with_payload(payload)
+            self._pi = point_mass_parameters(payload)
             self._model.set_payload(payload)
 
     @property
@@ -102,4 +102,6 @@ class RLSMPCPolicy(MPCPolicy):
         self._set(self.rls.payload())
 
     def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return self._loaded.rnea(q, qd, qdd) - self.nominal.rnea(q, qd, qdd)
+        # RNEA_loaded - RNEA_nominal through the regressor (linear in the payload's
+        # parameters): no loaded model is built for an estimate that changes every step.
+        return self.rls.payload_torque(q, qd, qdd, self._pi)
