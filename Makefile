@@ -28,6 +28,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check cadelac cadelac_cli tests bench
 	$(BIN)/ruff check cadelac cadelac_cli tests bench
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 format: $(STAMP)
 	$(BIN)/ruff format cadelac cadelac_cli tests bench

@@ -1,15 +1,12 @@
 """Data collection: excitation references tracked by an LQR in the simulator."""
 
 from cadelac.collect.config import CollectConfig
-from cadelac.collect.lqr import ComputedTorqueLQR, LQRConfig
 from cadelac.collect.runner import CollectSummary, EnvResult, collect, collect_env
 
 __all__ = [
     "CollectConfig",
     "CollectSummary",
-    "ComputedTorqueLQR",
     "EnvResult",
-    "LQRConfig",
     "collect",
     "collect_env",
 ]

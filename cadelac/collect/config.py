@@ -11,8 +11,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from cadelac.collect.lqr import LQRConfig
 from cadelac.config import bounded, check_fields, from_mapping
+from cadelac.control.lqr import LQRConfig
 from cadelac.errors import ConfigError
 from cadelac.robot.spec import available_robots
 from cadelac.sim.world import SimConfig

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cadelac.closed_loop import COLLECT_DIVERGENCE, ZeroOrderHold, measured_record, run_closed_loop
-from cadelac.collect.lqr import ComputedTorqueLQR
+from cadelac.control.lqr import ComputedTorqueLQR
 from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload

@@ -20,7 +20,7 @@ import numpy as np
 
 from cadelac.collect.config import CollectConfig
 from cadelac.collect.episode import run_episode
-from cadelac.collect.lqr import ComputedTorqueLQR
+from cadelac.control.lqr import ComputedTorqueLQR
 from cadelac.errors import ConfigError, DatasetError
 from cadelac.io import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
 from cadelac.procs import (

@@ -12,6 +12,7 @@ from cadelac.codegen.build import FAST_BUILD, BuildInfo, BuildOptions, Compilati
 from cadelac.control.controllers import cadelac_mpc, ekf_mpc, nominal_mpc, oracle_mpc
 from cadelac.control.ekf import ExternalForceEKF, ForceEstimate
 from cadelac.control.ekf_controller import EKFMPCController
+from cadelac.control.lqr import ComputedTorqueLQR, LQRConfig, lqr_gain
 from cadelac.control.mpc import MPCController, MPCStepResult
 from cadelac.control.prediction_models import (
     ExternalTorquePrediction,
@@ -29,11 +30,13 @@ __all__ = [
     "BuildInfo",
     "BuildOptions",
     "CompilationError",
+    "ComputedTorqueLQR",
     "EKFMPCController",
     "EKFSettings",
     "ExternalForceEKF",
     "ExternalTorquePrediction",
     "ForceEstimate",
+    "LQRConfig",
     "MPCController",
     "MPCSettings",
     "MPCStepResult",
@@ -45,6 +48,7 @@ __all__ = [
     "build_prediction_model",
     "cadelac_mpc",
     "ekf_mpc",
+    "lqr_gain",
     "nominal_mpc",
     "oracle_mpc",
     "random_delan_residual",

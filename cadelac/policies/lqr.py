@@ -1,7 +1,7 @@
 """``lqr``: the data-collection LQR as an evaluation baseline (nominal model, no MPC).
 
 ``tau = ComputedTorqueLQR(q, qd; q_ref_0, qd_ref_0, qdd_ref_0)`` [N·m]: computed torque on
-the nominal model with LQR gains on the tracking error (:mod:`cadelac.collect.lqr`).
+the nominal model with LQR gains on the tracking error (:mod:`cadelac.control.lqr`).
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from cadelac.control.lqr import ComputedTorqueLQR
 from cadelac.policies.base import Policy, PolicyContext, PolicyStep
 from cadelac.policies.registry import register_policy
 
@@ -22,9 +23,6 @@ class LQRPolicy(Policy):
 
     def __init__(self, context: PolicyContext) -> None:
         super().__init__(context)
-        # Imported here: the LQR lives with data collection, above this package.
-        from cadelac.collect.lqr import ComputedTorqueLQR
-
         self._lqr = ComputedTorqueLQR(context.nominal, context.dt)
 
     def act(

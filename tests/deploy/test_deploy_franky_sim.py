@@ -138,7 +138,7 @@ def fr3_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if why:
         pytest.skip(why)
     from cadelac.collect import CollectConfig, collect
-    from cadelac.collect.lqr import LQRConfig
+    from cadelac.control.lqr import LQRConfig
     from cadelac.deploy.feedforward import PolicySpec, build_policy
     from cadelac.deploy.runner import trained_robot
     from cadelac.train import train_from_cli

@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cadelac.collect.lqr import ComputedTorqueLQR
+from cadelac.control.lqr import ComputedTorqueLQR
 from cadelac.errors import ConfigError
 from cadelac.online.payload_rls import (
     PayloadRLS,

@@ -15,8 +15,8 @@ virtual acceleration ``w`` [rad/s²]. The control law is
 constant, one step costs one RNEA (a few µs) and the nominal closed loop has the same poles
 in every configuration.
 
-Deviation from the paper's table, measured (see tests/test_lqr.py and the closing note of
-the foundation issue): with ``Q_LQR = 100 I_14`` taken literally on ``[e_qd, e_q]`` the
+Deviation from the paper's table (tests/control/test_lqr.py checks the resulting
+tracking): with ``Q_LQR = 100 I_14`` taken literally on ``[e_qd, e_q]`` the
 position pole sits at 1 rad/s and a payload drifts the wrist by 1–3 rad; in torque units the
 wrist gains come out below 3 N·m/rad and joint 7 spins freely under an offset payload. We
 keep ``100`` on the velocity error and weight the position error by ``100 / (0.1 s)² = 1e4``
@@ -95,7 +95,7 @@ class ComputedTorqueLQR:
         tau = pin.rnea(self._model, self._data, q, qd, v)
         if self.floor > 0:
             # Only the diagonal of H is needed, and CRBA fills it; symmetrising the whole
-            # matrix (NominalModel.mass_matrix) cost ~10x the CRBA itself per control step.
+            # matrix (NominalModel.mass_matrix) would cost more than the CRBA itself.
             H_diag = np.diag(pin.crba(self._model, self._data, q))
             tau += np.maximum(self.floor - H_diag, 0.0) * v
         # minimum/maximum == clip for these arrays, without np.clip's dispatch overhead.

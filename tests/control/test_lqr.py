@@ -17,7 +17,7 @@ import pytest
 
 from cadelac.closed_loop import COLLECT_DIVERGENCE
 from cadelac.collect.episode import run_episode
-from cadelac.collect.lqr import ComputedTorqueLQR, LQRConfig, lqr_gain
+from cadelac.control.lqr import ComputedTorqueLQR, LQRConfig, lqr_gain
 from cadelac.errors import ConfigError
 from cadelac.robot import NominalModel, Payload, RobotSpec
 from cadelac.sim import ArmSim, SimConfig
