@@ -35,6 +35,7 @@ import casadi as ca
 from cadelac.codegen.split import split_functions
 from cadelac.config import bounded, check_fields
 from cadelac.errors import CadelacError
+from cadelac.io.atomic import atomic_path
 
 try:
     import fcntl
@@ -252,9 +253,8 @@ def _compile(
 def _install(built: Path, lib: Path) -> None:
     """Copy ``built`` to ``lib`` atomically (a staged copy in ``lib``'s directory, then a
     rename), so a concurrent reader never loads a half-written library."""
-    staged = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
-    shutil.copyfile(built, staged)
-    os.replace(staged, lib)
+    with atomic_path(lib, hidden=True, error=CompilationError) as staged:
+        shutil.copyfile(built, staged)
 
 
 def _generate_and_compile(

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ from cadelac.deploy.robots import (
 from cadelac.deploy.safety import SafetyLimits, StateGuard
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import DatasetAttrs, write_log
+from cadelac.io.atomic import write_text_atomic
 from cadelac.io.paths import check_output_dir
 from cadelac.policies import check_option_names, check_policy_options, policy_class
 from cadelac.results import RESULTS_FILE, RESULTS_FORMAT, aggregate, episode_metrics, timing_stats
@@ -663,9 +663,8 @@ def _write(
     def write_json() -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         for name, obj in ((RESULTS_FILE, summary), (SUMMARY_FILE, deploy_info)):
-            tmp = out_dir / (name + ".tmp")
-            tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-            os.replace(tmp, out_dir / name)
+            text = json.dumps(obj, indent=2, default=_json_default)
+            write_text_atomic(out_dir / name, text, hidden=True, error=RunDirError)
 
     attempt(f"{out_dir / RESULTS_FILE}", write_json)
     if ep is not None:

@@ -19,7 +19,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import os
 import re
 import time
 from collections.abc import Callable
@@ -35,7 +34,7 @@ from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.io import DatasetAttrs, EpisodeRecord, open_dataset, write_log
-from cadelac.io.rundir import write_error
+from cadelac.io.atomic import write_text_atomic
 from cadelac.policies import (
     PolicyContext,
     available_policies,
@@ -258,7 +257,9 @@ def evaluate(
         records = [store.record(i) for i in range(n)]
         write_log(out_dir / "episodes.h5", attrs, records, force=True)
         _write_csv(out_dir / "metrics.csv", per_episode, spec.joint_names)
-        _write_text_atomic(out_dir / RESULTS_FILE, json.dumps(summary, indent=2))
+        write_text_atomic(
+            out_dir / RESULTS_FILE, json.dumps(summary, indent=2), hidden=True, error=RunDirError
+        )
         store.remove()
     return EvalOutput(out_dir, summary)
 
@@ -287,21 +288,6 @@ def _check_run_dir(config: EvalConfig) -> str | None:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    """Write under a temporary name, fsync, rename: a reader sees the old or the new file."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with tmp.open("w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        raise write_error(path, e) from None
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 PARTIAL_DIR = "episodes.partial"
@@ -371,7 +357,12 @@ class EpisodeStore:
                 )
             self.remove()
         self.path.mkdir(parents=True, exist_ok=True)
-        _write_text_atomic(meta, json.dumps(self.identity, indent=2, sort_keys=True))
+        write_text_atomic(
+            meta,
+            json.dumps(self.identity, indent=2, sort_keys=True),
+            hidden=True,
+            error=RunDirError,
+        )
 
     def _differences(self, meta: Path) -> list[str]:
         from cadelac.io.rundir import diff_configs
@@ -431,7 +422,7 @@ class EpisodeStore:
             "model_ms": ep.model_ms.tolist(),
             "statuses": ep.statuses,
         }
-        _write_text_atomic(js, json.dumps(doc))
+        write_text_atomic(js, json.dumps(doc), hidden=True, error=RunDirError)
         return ep
 
     def record(self, index: int) -> EpisodeRecord:
@@ -488,4 +479,4 @@ def _write_csv(path: Path, episodes: list[dict[str, Any]], joints: tuple[str, ..
                     e["ee_rmse"],
                 ]
             )
-    _write_text_atomic(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue(), hidden=True, error=RunDirError)

@@ -203,4 +203,4 @@ def test_concurrent_builders_compile_once(tmp_path: Path) -> None:
     assert waiter["wait"] > 0.5
     assert all(o["v"] == 2.0 for o in outs)
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".so"] != []
-    assert not list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob(".*.tmp*"))

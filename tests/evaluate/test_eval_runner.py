@@ -59,7 +59,7 @@ def lqr_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_writes_results_csv_and_log(lqr_out: Path) -> None:
     for name in (RESULTS_FILE, "metrics.csv", "episodes.h5"):
         assert (lqr_out / name).is_file()
-    assert not (lqr_out / (RESULTS_FILE + ".tmp")).exists()
+    assert not [p.name for p in lqr_out.iterdir() if ".tmp" in p.name]
 
 
 def test_results_hold_every_documented_key(lqr_out: Path) -> None:

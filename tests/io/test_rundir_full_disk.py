@@ -8,7 +8,6 @@ own (``tests/io/test_dataset_validation.py``).
 from __future__ import annotations
 
 import errno
-import json
 import os
 from pathlib import Path
 
@@ -70,10 +69,9 @@ def test_json_and_eval_results_on_a_full_disk(
     monkeypatch.setattr(rundir.os, "fsync", _no_space)
     with pytest.raises(RunDirError, match=r"train_results\.json: cannot write"):
         run.write_json("train_results.json", {"a": 1})
-    monkeypatch.setattr(eval_runner.os, "fsync", _no_space)
-    target = tmp_path / "eval_results.json"
-    target.write_text(json.dumps({"old": True}))
-    with pytest.raises(RunDirError, match=r"eval_results\.json: cannot write: No space"):
-        eval_runner._write_text_atomic(target, "{}")
-    assert json.loads(target.read_text()) == {"old": True}
+    target = tmp_path / "metrics.csv"
+    target.write_text("old")
+    with pytest.raises(RunDirError, match=r"metrics\.csv: cannot write: No space"):
+        eval_runner._write_csv(target, [], ["joint1"])
+    assert target.read_text() == "old"
     assert _stray_temps(tmp_path) == []
