@@ -58,4 +58,4 @@ bench-deploy: $(STAMP)
 	$(BIN)/python bench/bench_deploy.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .import_linter_cache
