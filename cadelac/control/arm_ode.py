@@ -240,13 +240,12 @@ class ArmODE:
         """``(q, qd, u, p[, theta]) -> J~ = ∂tau~/∂(q, qd)`` at ``a = qdd(q, qd, u)``.
 
         Built from :data:`RESIDUAL_JACOBIAN_CHUNKS` functions of a few rows each, one
-        reverse sweep per row (a ~15 % smaller graph than ``jacobian``'s forward sweeps over
-        the 2 nq inputs), and one for ``qdd``. Why chunks: gcc's time on one straight-line
-        function grows faster than its length (register allocation and PRE: 66 s at -O2 for
-        the whole 115k-instruction Jacobian, 25 s for a 3-row chunk of 58k), and separate
+        reverse sweep per row (a smaller graph than ``jacobian``'s forward sweeps over the
+        2 nq inputs), and one for ``qdd``. Why chunks: gcc's time on one straight-line
+        function grows faster than its length (register allocation and PRE), and separate
         functions compile in parallel (:func:`cadelac.codegen.split.split_functions`).
-        Each chunk repeats the forward pass (~15k instructions), which costs little where
-        the Jacobian is evaluated once per MPC step (the default stride).
+        Each chunk repeats the forward pass, which costs little where the Jacobian is
+        evaluated once per MPC step (the default stride).
         """
         nq = self.nq
         tau_r = self._raw_residual_tau(q, qd, a, p, theta)  # a: the effective acceleration

@@ -15,7 +15,8 @@ and its Jacobian ``G = ∂x⁺/∂(x, u) = [A B]`` follows by the chain rule thr
 The structure of ``J`` is used (its lower rows are ``[I 0]``), so each stage costs one
 ``(nq, 2nq) @ (2nq, 3nq)`` product besides the ODE evaluation. This is the exact derivative
 of the discrete map (tested against finite differences), never a symbolic Jacobian of the
-whole integrator (which the design notes measured at 391 k nodes and 695 s of gcc).
+whole integrator (an expression graph orders of magnitude larger, which gcc takes minutes
+to compile).
 """
 
 from __future__ import annotations

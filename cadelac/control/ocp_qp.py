@@ -11,9 +11,9 @@ Cost (Gauss–Newton = exact for this linear least-squares cost, so the Hessian 
 
     ½ Σ_{k=1..N} ||x_k + Δx_k - x_ref,k||²_Q + ½ Σ_{k=0..N-1} ||u_k + Δu_k - u_ref,k||²_R
 
-HPIPM is called through ``casadi.conic('hpipm')`` *directly* (wrapping it in an MX Function
-segfaulted here) and through its zero-copy ``buffer()``, because converting a 3500-entry
-Jacobian numpy → DM costs ~0.25 ms, as much as the QP solve itself.
+HPIPM is called through ``casadi.conic('hpipm')`` *directly* (wrapped in an MX Function it
+can segfault) and through its zero-copy ``buffer()``, because converting a 3500-entry
+Jacobian numpy → DM costs about as much as the QP solve itself.
 """
 
 from __future__ import annotations

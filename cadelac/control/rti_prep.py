@@ -6,7 +6,7 @@ check, defect, U_ref)``
 evaluates the RK4 step and its Jacobians on all N intervals (N calls in sequence sharing
 ``p`` and ``theta``, or an OpenMP ``map`` over stages) and scatters ``A_k, B_k`` straight
 into the QP's sparse constraint matrix ``a``, so nothing of size ~3500 crosses the
-CasADi/numpy boundary (that conversion costs ~0.3 ms, as much as the QP): the outputs go to
+CasADi/numpy boundary (that conversion costs about as much as the QP): the outputs go to
 HPIPM as CasADi matrices. ``check`` is the sum of all QP data (non-finite iff any entry is),
 ``defect = max |x_{k+1} - F(x_k, u_k)|``. Shapes: X (nx, N+1) with X[:, 0] the measured
 state, U (nu, N), p (np,), X_ref (nx, N+1), A_ref (nu, N) reference accelerations [rad/s²],

@@ -52,42 +52,37 @@ class MPCSettings:
         torque_cost: ``"feedforward"`` penalises ``u - u_ref`` with ``u_ref`` the model's
             inverse dynamics of the reference; ``"absolute"`` penalises ``u`` (the paper's
             Eq. (8) taken literally). :mod:`cadelac.control.mpc` says why feedforward is the
-            default (~50x lower tracking RMSE on the unloaded arm in the tests).
+            default (far lower tracking error on the unloaded arm, asserted in the tests).
         integrator_steps: RK4 steps per interval.
         residual_sensitivity: ``"frozen"`` (default): the residual's Jacobian once per
             interval, at its start, reused at the 4 RK4 points (values, hence the defects
-            and the RTI fixed point's feasibility, stay exact); 2.4x faster CaDeLaC steps
-            and, on a 300-step closed loop, torques within 8e-5 N·m of ``"exact"`` (the
-            exact RK4 sensitivities, checked against finite differences in the tests).
+            and the RTI fixed point's feasibility, stay exact): much faster CaDeLaC steps,
+            torques close to ``"exact"`` (the exact RK4 sensitivities, checked against
+            finite differences in the tests; ``bench/bench_sensitivity.py`` compares).
         residual_jacobian_stride: with ``"frozen"``, evaluate the residual's Jacobian at the
             start of every s-th interval only (0, s, 2s, ...) and reuse it for the s
             intervals from there; ``None`` (default) or ``s >= horizon``: once per step, at
             the measured state, so a CaDeLaC step costs little more than the residual's
-            values at the RK4 points. On 100 closed-loop steps with the demo's trained model
-            and a 3.8 kg context the torques stay within 1.2e-2 N·m of ``"exact"`` (5.4e-4
-            with s = 1) and the tracking RMSE within 10 %, mostly lower
-            (``bench/bench_sensitivity.py --run runs/demo/run``).
+            values at the RK4 points. The torques stay close to ``"exact"`` and the tracking
+            error about the same (``bench/bench_sensitivity.py --run runs/demo/run``).
         residual_inertia_scale: factor ``beta`` on the learned inertia inside the MPC's model,
             ``(H + beta H~) qdd = tau - c - g - c~ - g~`` (1 = the paper). Underestimating an
             inertia only slows the response; overestimating it by more than the true inertia
             makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
-            H~ learned from few payloads does for light payloads (measured, issue #5 notes).
+            H~ learned from few payloads can do for light payloads.
         residual_projection: ``"none"`` (default): the paper's form, the residual as
             learned. ``"flange"`` uses it as ``P tau~(q, qd, beta P a)`` with ``P(q)`` the
             orthogonal projector onto ``range(J_flangeᵀ)`` (the torques a wrench at the
             flange makes): exact for any rigid payload (``P ΔH P = ΔH``), but it also drops
             what a residual learned of the joints' friction, which no flange wrench makes.
-            In the ideal world (no friction) it helped joint 1 (600 chirp episodes: 0.48x
-            the nominal MPC's position RMSE against 0.89x); in the realistic world, the
-            default, it hurts it (100 chirp episodes: 0.73x against 0.41x, pick-place 0.55x
-            against 0.17x, the end-effector error and the figure eight unchanged; README,
-            "Realistic-world benchmark"). It needs a model trained with the self-motion
-            prior (``TrainConfig.self_motion_penalty``).
+            In the ideal world (no friction) it helps joint 1; in the realistic world, the
+            default, it hurts it (the figures are in the README, "Realistic-world
+            benchmark"). It needs a model trained with the self-motion prior
+            (``TrainConfig.self_motion_penalty``).
         residual_weights: ``"parameter"`` (default): the residual DeLaN's weights are an
             input of the compiled model code, so its library (and cache key) depends on
-            the architecture only and a retrained model starts from the cache in 0.05 s
-            instead of recompiling (~5 s at -O2 here with the DeLaN kernels, more for other
-            residuals); the iteration time is within ~3 % of ``"constant"`` (see
+            the architecture only and a retrained model starts from the cache instead of
+            recompiling; the iteration time is about that of ``"constant"`` (see
             ``bench/bench_mpc.py``). ``"constant"`` bakes the weights into the C code (one
             library per trained model). A residual given only as functions (no weights)
             stays constant.

@@ -1,7 +1,7 @@
 """Dense linear algebra on small CasADi SX matrices, written out so that it stays small.
 
 A generic symbolic ``solve`` (or ``inv``) of an (n, n) SX matrix blows the expression up,
-and differentiating through it far more (~100x for the arm's ODE Jacobian); a Cholesky
+and differentiating through it far more; a Cholesky
 factor written as loops and forward/back substitution on it keep every entry a short
 expression that CasADi shares between the solves. Used by the MPC's ODE
 (:mod:`cadelac.control.arm_ode`) and the flange projector

@@ -171,10 +171,11 @@ class _Worker:
         """Act at rest at ``q0`` until every code path of the steady state has run once.
 
         A learned policy's first steps differ from its steady state: the context encoder
-        runs first when the history holds a residual (torch initialises its kernels then:
-        ~0.3 s), and CaDeLaC solves with its residual MPC only once the history is full
-        (:class:`~cadelac.policies.cadelac.CaDeLaCPolicy`). Warming up with one step would
-        leave both for the first real samples, which the loop's watchdog then stopped. So
+        runs first when the history holds a residual (torch initialises its kernels then,
+        a fraction of a second), and CaDeLaC solves with its residual MPC only once the
+        history is full (:class:`~cadelac.policies.cadelac.CaDeLaCPolicy`). Warming up with
+        one step would leave both for the first real samples, which the loop's watchdog then
+        stopped. So
         the policy is stepped :attr:`~cadelac.policies.Policy.warmup_steps` times (CaDeLaC:
         ``n_history + 2``; the others, and a factory's object without the attribute: once),
         fed back its own torque, asking for its predicted residual after each step when it
@@ -510,11 +511,10 @@ class ProcessFeedForward(_SharedFeedForward):
 def _single_threaded_torch() -> None:
     """One intra-op thread for torch in the MPC process.
 
-    A context encoder evaluates one window (batch 1): one thread takes ~0.4 ms, while
-    torch's default OpenMP pool (one thread per core) spin-waits against the 1 kHz loop
-    and the robot's own processes. Measured on 2 cores beside franky-sim, CaDeLaC on the
-    FR3: the encoder alone 1-90 ms per call, the whole step 22 ms median and up to 0.3-0.6 s
-    (the watchdog stopped the arm); with one thread 9 ms median, 20-30 ms p99. Set
+    A context encoder evaluates one window (batch 1), which one thread does in well under a
+    millisecond, while torch's default OpenMP pool (one thread per core) spin-waits against
+    the 1 kHz loop and the robot's own processes: on a small machine that makes the MPC
+    step's time erratic, with outliers long enough for the watchdog to stop the arm. Set
     ``CADELAC_MPC_TORCH_THREADS`` to change it.
     """
     try:

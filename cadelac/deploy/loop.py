@@ -1,7 +1,7 @@
 """The 1 kHz deploy loop: approach, settle, track, stop.
 
 One torque-control session runs four phases, each cycle computing the paper's law
-(:func:`~cadelac.deploy.law.hardware_torque`) with the robot frame's feed-forward faded by
+(:func:`~cadelac.policies.law.hardware_torque`) with the robot frame's feed-forward faded by
 the watchdog:
 
     tau_ff = g_nom(q) + s(age) (tau_MPC - g_nom(q))

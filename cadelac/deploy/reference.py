@@ -166,9 +166,8 @@ def load_reference(
 
 VELOCITY_HEADROOM = 0.95
 """Suggested time scales keep a reference's peak speed at this fraction of the velocity
-guard: the guard acts on the measured speed, which overshoots the reference while tracking
-(the default lemniscate on the sim with the nominal MPC: reference peak at the guard tripped
-it, at 0.95 of it the measured peak stayed below)."""
+guard: the guard acts on the measured speed, which overshoots the reference while tracking,
+so a reference whose peak sits right at the guard trips it."""
 
 
 def peak_speed(

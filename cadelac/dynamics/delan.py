@@ -47,8 +47,9 @@ def gram(L: Tensor) -> Tensor:
     """``L L^T`` for a batch of factors (B, n, n).
 
     Inside ``torch.compile`` this is written as a broadcast product and a sum, which inductor
-    fuses with its neighbours into one loop; as an extern ``bmm`` of 1024 7×7 matrices it cost
-    about 0.25 ms per call, forward and twice in backward. Eagerly, ``bmm`` is the faster form.
+    fuses with its neighbours into one loop, where an extern ``bmm`` of many 7×7 matrices
+    would be a separate call, forward and twice in backward. Eagerly, ``bmm`` is the faster
+    form.
     """
     if torch.compiler.is_compiling():
         return (L.unsqueeze(-2) * L.unsqueeze(-3)).sum(-1)

@@ -11,8 +11,8 @@ The LSTM's parameters are an ``nn.LSTM`` (what checkpoints hold and what the onl
 runtime and the CasADi export read). On the CPU, batches of at least ``FUSED_MIN_BATCH``
 run through the fused kernel of :mod:`cadelac.dynamics.lstm_kernel` instead, which computes
 the same top-layer output and the same gradients with the sequences in SIMD lanes rather
-than per-step 10-unit matrix products: a whole training step of the paper's model went from
-31.5 to 15.0 ms with it (``bench/bench_train.py``, eager objective, 2 threads). Elsewhere
+than per-step 10-unit matrix products, which roughly halves a training step of the paper's
+model on the CPU (``bench/bench_train.py`` times it). Elsewhere
 (CUDA, small batches, a missing compiler) ``nn.LSTM`` runs.
 """
 

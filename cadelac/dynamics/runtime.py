@@ -60,7 +60,7 @@ class ContextEncoderRuntime:
 
     Args:
         model: a trained model (its encoder is copied; the DeLaN part is not needed here).
-        dtype: evaluation dtype (float32 is ~3x faster than float64 and ample for z).
+        dtype: evaluation dtype (float32 is faster than float64 and ample for z).
     """
 
     def __init__(self, model: ContextualDeLaN, dtype: torch.dtype = torch.float32) -> None:

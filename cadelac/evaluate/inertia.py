@@ -1,4 +1,4 @@
-"""How much of a payload's inertia the learned residual carries (issue 13, item 5).
+"""How much of a payload's inertia the learned residual carries.
 
 At a validation state k (joint position ``q_k`` [rad]) of an episode whose end effector
 carries a point mass ``m`` [kg] at ``c`` [m] (end-effector frame), the payload's exact

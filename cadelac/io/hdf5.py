@@ -44,8 +44,8 @@ class NoFailFile:
 
     HDF5 cannot recover from a failed write while it flushes or closes a file: on a full
     disk (``ENOSPC``) h5py raises "Can't decrement id ref count" and then segfaults in
-    ``File.close`` (h5py issue #914, a bug of the library). ``collect`` and ``eval`` died
-    that way. This object stands between HDF5 and the disk: the first ``OSError`` of a
+    ``File.close`` (h5py issue #914, a bug of the library), killing the writing process.
+    This object stands between HDF5 and the disk: the first ``OSError`` of a
     ``pwrite`` is recorded instead of raised, every later write goes to an in-memory overlay
     (so that what HDF5 reads back is what it wrote and it finishes its close normally), and
     :meth:`finish` raises the recorded error after HDF5 is done, when the caller can remove

@@ -15,8 +15,8 @@ The strap (an ideal hinge) passes only a force through the pivot, plus the small
 torque, so the best *rigid* payload (:meth:`PendulumPayload.as_rigid`, the one an oracle can
 know) is the mass **at the pivot**: it gives the right static load for every EE orientation.
 A rigid mass at ``pivot + (0, 0, L)`` would not: once the EE tilts, it predicts a moment
-``m g L sin(tilt)`` on the wrist that the hanging weight never exerts (measured here: an MPC
-told that payload saturates the wrist and tilts away). What no rigid model captures is that
+``m g L sin(tilt)`` on the wrist that the hanging weight never exerts (an MPC told that
+payload saturates the wrist and tilts away). What no rigid model captures is that
 the bob's acceleration differs from the pivot's while it swings.
 """
 

@@ -72,22 +72,20 @@ class TrainConfig:
         inertia_penalty: weight λ of the prior "the residual inertia is small" added to the
             loss, ``λ mean_b sum_i (H~_ii / h_i)²`` with ``h_i`` the nominal inertia diagonal
             averaged over the training configurations. Without it the data barely constrain
-            H~ where accelerations are small, and the learned H~ on joint 7 came out 3-7x the
+            H~ where accelerations are small, and the learned H~ on the wrist can exceed the
             joint's own inertia on the unloaded arm, which destabilises the 50 Hz MPC.
         self_motion_penalty: weight μ of the physical prior "a payload adds no inertia in
             the arm's self-motion direction", ``μ mean_b (nᵀ H~ n / h_n)²`` with ``n`` the
             unit null-space direction of the EE Jacobian at the sample's q and
             ``h_n = nᵀ H n`` the nominal inertia along it
             (:meth:`cadelac.robot.NominalModel.self_motion_batch`). Why: where joints 1 and
-            3 are nearly coaxial h_n is ~10x smaller than elsewhere; learned inertia along
-            n then outweighs the true one several times over and the 50 Hz MPC oscillates
-            and diverges on joints 1/3 (measured on the demo's chirp episodes). With it (and
-            the quick preset on 31 envs × 5 trajectories) no closed-loop episode of the
-            demo's scenarios diverged, against 2 of 6 without (issue #5 notes). 0 disables.
+            3 are nearly coaxial h_n is an order of magnitude smaller than elsewhere;
+            learned inertia along n then outweighs the true one several times over and the
+            50 Hz MPC oscillates and can diverge on joints 1/3. 0 disables.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
-            the ~45 s of compilation pays for itself).
+            the one-off compilation pays for itself).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -127,10 +125,9 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table III: 3000 epochs of batch 1024 at lr 5e-4 (GPU-sized).
     "paper": {"epochs": 3000},
-    # CPU-sized: the paper's architecture and noise, ~6 min on 2 cores for 31 envs × 5
-    # trajectories. A larger step compensates for the ~100x fewer updates than the paper's
-    # schedule; 120 epochs, not 40: at 40 the model is under-trained (residual RMSE ratios
-    # 0.59/0.72 on joints 1/7 against 0.36/0.32 at 120, bench/bench_delan_accuracy.py).
+    # CPU-sized: the paper's architecture and noise in minutes on a laptop-class CPU. A larger
+    # step compensates for the ~100x fewer updates than the paper's schedule; 120 epochs,
+    # not 40: at 40 the model is under-trained (bench/bench_delan_accuracy.py compares).
     "quick": {"epochs": 120, "lr": 3e-3},
     # Seconds: CI smoke runs of the CLI and the demo.
     "smoke": {"epochs": 2, "max_train_windows": 4096},

@@ -313,8 +313,8 @@ def _train(
     )
     train_set, val_set = train_set.to(device), data.val.to(device)
     model.to(device)
-    # fused: one kernel over all 33 parameter tensors: 0.38 ms per step of the paper model,
-    # against 1.26 ms for the per-tensor loop (measured here, 2 threads).
+    # fused: one kernel over all parameter tensors instead of a per-tensor loop, a large
+    # share of a CPU step of the paper model (bench/bench_train.py times the step).
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
@@ -460,7 +460,7 @@ def _self_motion_table(
     robot: str, world: str, windows: WindowSet, device: torch.device
 ) -> tuple[Tensor, Tensor]:
     """Per feature row: the self-motion direction n (N, nq) and its nominal inertia h_n (N,)
-    (:meth:`~cadelac.robot.NominalModel.self_motion_batch`; ~37 µs per row here)."""
+    (:meth:`~cadelac.robot.NominalModel.self_motion_batch`, one Pinocchio call per row)."""
     from cadelac.robot import NominalModel, get_robot
 
     nominal = NominalModel.for_world(get_robot(robot), world)

@@ -13,7 +13,7 @@ q is not perturbed (encoders are precise). The measured signals (qd, and the res
 the history holds) are perturbed once per *sample* and epoch (:meth:`noisy_features`), as a
 sensor would: every window that contains a sample sees the same noisy value, as the 15
 consecutive histories the controller builds online do. That is also 15x fewer draws than
-noise per window (which cost 2 ms of a 15 ms step of the paper's batch). The draws come from
+noise per window, a noticeable share of a training step. The draws come from
 generators seeded by (seed, epoch) and (seed, epoch, batch), so an interrupted and resumed
 run sees exactly the same noise.
 """

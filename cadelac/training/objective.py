@@ -24,8 +24,8 @@ from torch import Tensor
 
 from cadelac.dynamics.delan import ResidualDeLaN
 
-#: Full-size steps from which ``compile="auto"`` compiles: about 45 s of compilation against
-#: about 7 ms saved per step of the paper's batch (both measured on this 2-core CPU).
+#: Full-size steps from which ``compile="auto"`` compiles: the one-off compilation (tens of
+#: seconds) pays for itself only over many steps of the paper's batch.
 AUTO_COMPILE_MIN_STEPS = 10_000
 COMPILE_MODES = ("auto", "on", "off")
 

@@ -65,8 +65,8 @@ static inline real sigmoid(real a) { return 1.0 / (1.0 + exp(-a)); }
 /* y = W x (+ b), W column-major (n_out, n_in). */
 #define INLINE static inline __attribute__((always_inline))
 /* Everything below is inlined into the kernel and its layer loops unrolled, so gcc sees the
-   constant widths (NI_W, NP_W) and emits fixed-length, vectorised loops (2.3x faster than
-   the same code with run-time sizes, measured). */
+   constant widths (NI_W, NP_W) and emits fixed-length, vectorised loops (much faster than
+   the same code with run-time sizes). */
 INLINE void matvec(const real* W, const real* x, real* y, int n_out, int n_in, const real* b) {
   for (int i = 0; i < n_out; ++i) y[i] = b ? b[i] : 0.0;
   for (int j = 0; j < n_in; ++j) {
