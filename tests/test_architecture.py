@@ -38,5 +38,6 @@ def test_the_old_homes_are_gone() -> None:
         "evaluate/metrics.py",
         "control/registry.py",
         "collect/lqr.py",
+        "deploy/robots/mock.py",
     ):
         assert not (ROOT / old).exists(), old

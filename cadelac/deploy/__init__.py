@@ -1,7 +1,7 @@
 """Deploy a controller on a robot: the paper's 1 kHz law with a 50 Hz MPC feed-forward.
 
 ``hardware_torque`` (the law, from :mod:`cadelac.policies.law`), robot backends behind
-:class:`Robot` (``sim``, ``pylibfranka``, ``franky``, ``panda-py``, ``mock``), the
+:class:`Robot` (``sim``, ``pylibfranka``, ``franky``, ``panda-py``), the
 feed-forward worker, the safety layer, the loop and :func:`deploy`, which runs it all and
 writes the logs.
 """

@@ -75,7 +75,7 @@ class DeployConfig:
     finite numbers, ranges), then the robot URL, the feed-forward mode and the payload.
 
     Attributes:
-        robot: ``sim``, ``mock``, ``pylibfranka://HOST``, ``franky://HOST``, ``panda-py://HOST``.
+        robot: ``sim``, ``pylibfranka://HOST``, ``franky://HOST``, ``panda-py://HOST``.
         controller: registered policy name.
         run_dir: trained run (learned controllers).
         arm: registered arm whose nominal model is used (default: from the backend / run).
@@ -456,7 +456,7 @@ def deploy(
         ref_check = str(exc)
     if config.payload is not None:
         payload = Payload(config.payload[0], config.payload[1])
-    elif url.backend in ("sim", "mock"):
+    elif url.backend == "sim":
         payload = ref.payload
     else:
         payload = NO_PAYLOAD

@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mock_robot import MockRobot
 
 from cadelac.deploy.feedforward import PolicySpec, make_feedforward
 from cadelac.deploy.loop import TRACK, LoopConfig, LoopResult, run_loop
 from cadelac.deploy.reference import DeployReference, load_reference
-from cadelac.deploy.robots.mock import MockRobot
 from cadelac.deploy.safety import SafetyConfig
 from cadelac.robot import NominalModel, get_robot
 from cadelac.trajectories.sampled import SplineReference

@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mock_robot import MockRobot
 from typer.testing import CliRunner
 
 from cadelac.deploy import DeployConfig, LoopConfig, deploy
 from cadelac.deploy.feedforward import FeedForwardError, PolicySpec, make_feedforward
 from cadelac.deploy.loop import run_loop
 from cadelac.deploy.reference import load_reference
-from cadelac.deploy.robots.mock import MockRobot
 from cadelac.deploy.robots.sim import SimRobot
 from cadelac.deploy.safety import SafetyConfig
 from cadelac.errors import ConfigError, RunDirError
@@ -147,7 +147,7 @@ def test_position_guard_stops_a_reference_leaving_the_limits_in_the_sim(tmp_path
 
 def _cfg(**kw: Any) -> DeployConfig:
     base: dict[str, Any] = dict(
-        robot="mock",
+        robot="sim",
         controller="fake",
         factory=FAKE,
         reference="pick-place",
@@ -319,7 +319,7 @@ def test_cli_fault_keeps_the_logs_and_shows_the_stop_reason(
 
     monkeypatch.setattr("cadelac.deploy.runner.make_robot", make)
     out = tmp_path / "o"
-    args = ["deploy", "--robot", "mock", "--controller", "lqr", "--reference", "pick-place"]
+    args = ["deploy", "--robot", "sim", "--controller", "lqr", "--reference", "pick-place"]
     r = CliRunner().invoke(app, [*args, "--duration", "1", "--out", str(out)])
     assert r.exit_code == 1, r.output
     assert "Traceback" not in r.output
@@ -340,7 +340,7 @@ def test_cli_loop_exception_exits_1_with_logs(
 
     monkeypatch.setattr("cadelac.deploy.runner.make_robot", make)
     out = tmp_path / "o"
-    args = ["deploy", "--robot", "mock", "--controller", "lqr", "--reference", "pick-place"]
+    args = ["deploy", "--robot", "sim", "--controller", "lqr", "--reference", "pick-place"]
     r = CliRunner().invoke(app, [*args, "--duration", "1", "--out", str(out)])
     assert r.exit_code == 1, r.output
     assert "stop: error: RobotError: mock: scripted communication fault" in r.output

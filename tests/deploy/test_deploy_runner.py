@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mock_robot import MockRobot
 
 from cadelac.compare import build_tables, load_results
 from cadelac.deploy import DeployAborted, DeployConfig, LoopConfig, deploy
 from cadelac.deploy.robots import is_loopback, parse_robot_url
-from cadelac.deploy.robots.mock import MockRobot
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.io import open_dataset, validate_dataset
 from cadelac.io.rundir import RunDir
@@ -149,7 +149,7 @@ def test_non_loopback_robot_needs_confirmation(tmp_path: Path) -> None:
 def test_dry_run_reads_without_commanding() -> None:
     spec = get_robot("panda")
     robot = MockRobot(spec, nominal=NominalModel(spec), q0=spec.q_home + 0.01)
-    out = deploy(_cfg(robot="mock", dry_run=True), None, robot=robot)
+    out = deploy(_cfg(robot="sim", dry_run=True), None, robot=robot)
     assert out.summary["guard"] == "ok" and robot.sent == []
     assert robot.calls == ["connect", "disconnect"]
     np.testing.assert_allclose(out.summary["q"], spec.q_home + 0.01)
@@ -161,7 +161,7 @@ def test_exception_in_the_loop_is_raised_after_logs_are_written(tmp_path: Path) 
     from cadelac.deploy.robots import RobotError
 
     with pytest.raises(RobotError, match="scripted"):
-        deploy(_cfg(robot="mock"), tmp_path / "e", robot=robot)
+        deploy(_cfg(robot="sim"), tmp_path / "e", robot=robot)
     res = json.loads((tmp_path / "e" / "eval_results.json").read_text())
     assert res["deploy"]["stop_reason"].startswith("error: RobotError")
     assert robot.calls[-2:] == ["end_control", "disconnect"]

@@ -1,6 +1,6 @@
 """Robot backends of ``cadelac deploy`` behind one interface, selected by a URL.
 
-``sim`` (in-process MuJoCo), ``mock`` (tests), ``pylibfranka://HOST`` (FR3),
+``sim`` (in-process MuJoCo), ``pylibfranka://HOST`` (FR3),
 ``franky://HOST`` (FR3 through franky's C++ impedance tracker), ``panda-py://HOST``
 (original Panda, libfranka 0.9).
 """
@@ -16,7 +16,7 @@ from cadelac.deploy.safety import SafetyConfig
 from cadelac.errors import ConfigError
 from cadelac.robot.spec import RobotSpec
 
-BACKENDS: tuple[str, ...] = ("sim", "mock", "pylibfranka", "franky", "panda-py")
+BACKENDS: tuple[str, ...] = ("sim", "pylibfranka", "franky", "panda-py")
 NETWORK_BACKENDS: tuple[str, ...] = ("pylibfranka", "franky", "panda-py")
 DEFAULT_ARM: dict[str, str] = {"pylibfranka": "fr3", "franky": "fr3", "panda-py": "panda"}
 """The arm each network backend drives unless ``--arm`` says otherwise."""
@@ -28,9 +28,9 @@ class RobotURL(NamedTuple):
 
 
 def parse_robot_url(url: str) -> RobotURL:
-    """``"sim"`` / ``"mock"`` / ``"BACKEND://HOST"`` → (backend, host)."""
+    """``"sim"`` / ``"BACKEND://HOST"`` → (backend, host)."""
     url = url.strip()
-    if url in ("sim", "mock"):
+    if url == "sim":
         return RobotURL(url, "")
     backend, sep, host = url.partition("://")
     if not sep or backend not in NETWORK_BACKENDS or not host or "/" in host:
@@ -60,10 +60,6 @@ def make_robot(url: RobotURL, spec: RobotSpec, safety: SafetyConfig, **options: 
         from cadelac.deploy.robots.sim import SimRobot
 
         return SimRobot(spec, safety, **options)
-    if url.backend == "mock":
-        from cadelac.deploy.robots.mock import MockRobot
-
-        return MockRobot(spec, safety, **options)
     if url.backend == "pylibfranka":
         from cadelac.deploy.robots.libfranka import LibfrankaRobot
 
