@@ -1,8 +1,4 @@
-"""``demo``: the whole pipeline end to end on small defaults (collect → train → eval → compare).
-
-Stages that need a component this installation lacks (e.g. no trained-model support yet)
-are reported as skipped, never faked.
-"""
+"""``demo``: the whole pipeline end to end on small defaults (collect → train → eval → compare)."""
 
 from __future__ import annotations
 
@@ -13,8 +9,8 @@ from pathlib import Path
 from cadelac.collect import CollectConfig, collect
 from cadelac.compare import compare
 from cadelac.evaluate import EvalConfig, evaluate
-from cadelac.policies import available_policies
 from cadelac.scenarios import ScenarioConfig, default_mode
+from cadelac.train import train_from_cli
 
 DEMO_CONTROLLERS = ("nominal", "ekf", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
@@ -24,9 +20,8 @@ DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
 class DemoReport:
     out: Path
     dataset: Path
-    run_dir: Path | None
+    run_dir: Path
     eval_dirs: list[Path] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
     report: Path | None = None
 
 
@@ -39,11 +34,15 @@ def run_demo(
     eval_envs: int = 2,
     eval_trajs: int = 1,
     force: bool = False,
+    preset: str = "quick",
     log: Callable[[str], None] = print,
 ) -> DemoReport:
+    """Collect into ``out/dataset.h5`` (reused unless ``force``), train ``preset`` into
+    ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
+    into ``out/eval/`` and compare them into ``out/report/``."""
     out.mkdir(parents=True, exist_ok=True)
     dataset = out / "dataset.h5"
-    rep = DemoReport(out=out, dataset=dataset, run_dir=None)
+    rep = DemoReport(out=out, dataset=dataset, run_dir=out / "run")
     if not dataset.exists() or force:
         log(f"[1/4] collect {envs} payload environments × {trajs} trajectories → {dataset}")
         s = collect(
@@ -53,34 +52,19 @@ def run_demo(
     else:
         log(f"[1/4] reusing {dataset}")
 
-    run_dir = out / "run"
-    try:
-        from cadelac.train import train_from_cli  # type: ignore[attr-defined]
-    except ImportError:
-        rep.skipped.append("train (training module not available)")
-        log("[2/4] train: skipped, training is not available in this installation")
-    else:
-        log(f"[2/4] train the quick preset → {run_dir}")
-        train_from_cli(data=dataset, run=run_dir, preset="quick", resume=run_dir.exists())
-        rep.run_dir = run_dir
+    run_dir = rep.run_dir
+    log(f"[2/4] train the {preset} preset → {run_dir}")
+    train_from_cli(data=dataset, run=run_dir, preset=preset, resume=run_dir.exists())
 
-    controllers = [c for c in DEMO_CONTROLLERS if c in available_policies()]
-    if rep.run_dir is None and "cadelac" in controllers:
-        controllers.remove("cadelac")
-    if not controllers:
-        controllers = ["lqr"]
-    for c in DEMO_CONTROLLERS:
-        if c not in controllers:
-            rep.skipped.append(f"eval {c} (not available)")
-    log(f"[3/4] evaluate {', '.join(controllers)} on {', '.join(DEMO_SCENARIOS)}")
+    log(f"[3/4] evaluate {', '.join(DEMO_CONTROLLERS)} on {', '.join(DEMO_SCENARIOS)}")
     for scn in DEMO_SCENARIOS:
-        for c in controllers:
+        for c in DEMO_CONTROLLERS:
             d = out / "eval" / f"{c}_{scn}"
             cfg = EvalConfig(
                 controller=c,
                 scenario=scn,
                 mode=default_mode(scn),
-                run_dir=str(rep.run_dir) if rep.run_dir else None,
+                run_dir=str(run_dir),
                 scenario_config=ScenarioConfig(envs=eval_envs, trajs=eval_trajs, seed=1),
             )
             res = evaluate(cfg, d, workers=workers or 1, force=True)

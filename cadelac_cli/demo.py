@@ -23,8 +23,6 @@ def demo_command(
     with cli_errors():
         check_workers(workers)
         rep = run_demo(check_output_dir(out), workers=workers, force=force, log=console.print)
-        for s in rep.skipped:
-            console.print(f"[yellow]skipped:[/] {s}")
         console.print(f"report: [bold]{rep.report}[/]", soft_wrap=True)
 
 
