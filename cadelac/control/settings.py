@@ -27,8 +27,12 @@ ResidualProjection = Literal["none", "flange"]
 PAPER_Q_VELOCITY = (100.0,) * 4 + (50.0,) * 3
 PAPER_Q_POSITION = (1e3,) * 4 + (500.0,) * 3
 PAPER_R = (0.2,) * 4 + (1.0,) * 3
-PAPER_KP = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)
-PAPER_KD = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)
+PAPER_KP: tuple[float, ...] = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)
+"""Feedback stiffness Kp [N·m/rad] of the 1 kHz law (paper, Appendix B); also the MPC's
+PD fallback. The one definition: :mod:`cadelac.policies.law` uses it."""
+PAPER_KD: tuple[float, ...] = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)
+"""Feedback damping Kd [N·m·s/rad] of the 1 kHz law (paper, Appendix B); also the MPC's
+PD fallback."""
 
 
 def _positive(name: str, values: tuple[float, ...], allow_zero: bool = False) -> None:

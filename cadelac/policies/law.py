@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-PAPER_KP: tuple[float, ...] = (10.0, 10.0, 10.0, 10.0, 5.0, 5.0, 2.0)
-"""Feedback stiffness Kp [N·m/rad] (paper, Appendix B)."""
-PAPER_KD: tuple[float, ...] = (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)
-"""Feedback damping Kd [N·m·s/rad] (paper, Appendix B)."""
+from cadelac.control.settings import PAPER_KD, PAPER_KP
+
+__all__ = ["PAPER_KD", "PAPER_KP", "hardware_torque"]
 
 
 def hardware_torque(

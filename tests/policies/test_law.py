@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from cadelac.control import settings
 from cadelac.policies.law import PAPER_KD, PAPER_KP, hardware_torque
 from cadelac.robot import NominalModel, get_robot
 
@@ -21,6 +22,8 @@ def test_law_matches_the_paper_equation() -> None:
 def test_paper_gains() -> None:
     assert PAPER_KP == (10, 10, 10, 10, 5, 5, 2)
     assert PAPER_KD == (2.5, 2.5, 2.5, 2.5, 1.5, 1.5, 1.5)
+    # One definition: the MPC's PD fallback and the 1 kHz law share it.
+    assert PAPER_KP is settings.PAPER_KP and PAPER_KD is settings.PAPER_KD
 
 
 def test_at_rest_on_reference_the_robot_frame_command_is_the_non_gravity_part() -> None:
