@@ -28,6 +28,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check cadelac cadelac_cli tests bench
 	$(BIN)/ruff check cadelac cadelac_cli tests bench
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 format: $(STAMP)
 	$(BIN)/ruff format cadelac cadelac_cli tests bench
@@ -57,4 +58,4 @@ bench-deploy: $(STAMP)
 	$(BIN)/python bench/bench_deploy.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .import_linter_cache

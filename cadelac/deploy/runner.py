@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ from cadelac.deploy.robots import (
 from cadelac.deploy.safety import SafetyLimits, StateGuard
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import DatasetAttrs, write_log
+from cadelac.io.atomic import write_text_atomic
 from cadelac.io.paths import check_output_dir
 from cadelac.policies import check_option_names, check_policy_options, policy_class
 from cadelac.results import (
@@ -82,7 +82,7 @@ class DeployConfig:
     finite numbers, ranges), then the robot URL, the feed-forward mode and the payload.
 
     Attributes:
-        robot: ``sim``, ``mock``, ``pylibfranka://HOST``, ``franky://HOST``, ``panda-py://HOST``.
+        robot: ``sim``, ``pylibfranka://HOST``, ``franky://HOST``, ``panda-py://HOST``.
         controller: registered policy name.
         run_dir: trained run (learned controllers).
         arm: registered arm whose nominal model is used (default: from the backend / run).
@@ -463,7 +463,7 @@ def deploy(
         ref_check = str(exc)
     if config.payload is not None:
         payload = Payload(config.payload[0], config.payload[1])
-    elif url.backend in ("sim", "mock"):
+    elif url.backend == "sim":
         payload = ref.payload
     else:
         payload = NO_PAYLOAD
@@ -673,9 +673,8 @@ def _write(
     def write_json() -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         for name, obj in ((RESULTS_FILE, summary), (SUMMARY_FILE, deploy_info)):
-            tmp = out_dir / (name + ".tmp")
-            tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-            os.replace(tmp, out_dir / name)
+            text = json.dumps(obj, indent=2, default=_json_default)
+            write_text_atomic(out_dir / name, text, hidden=True, error=RunDirError)
 
     attempt(f"{out_dir / RESULTS_FILE}", write_json)
     if ep is not None:
