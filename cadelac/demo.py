@@ -12,7 +12,7 @@ from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.train import train_from_cli
 
-DEMO_CONTROLLERS = ("nominal", "ekf", "cadelac", "oracle")
+DEMO_CONTROLLERS = ("nominal", "ekf-paper", "ekf", "rls", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
 
 
