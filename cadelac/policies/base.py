@@ -13,15 +13,16 @@ refuses a bad option the same way, before anything is built (:mod:`cadelac.polic
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 
-from cadelac.errors import ConfigError
+from cadelac.errors import CadelacError, ConfigError
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
 
@@ -135,3 +136,31 @@ def check_option_names(
             f"unknown {flag} {', '.join(map(repr, unknown))} for {label}; "
             f"valid: {', '.join(known) if known else 'none (it takes no options)'}"
         )
+
+
+T = TypeVar("T")
+
+
+def settings_option(options: Mapping[str, Any] | None, key: str, base: T, example: str) -> T:
+    """The frozen settings dataclass ``base`` with the fields of the option ``key`` (a
+    mapping) replaced, e.g. ``-o rls.forgetting=0.99`` on top of ``RLSConfig()``.
+
+    Raises:
+        ConfigError: the option is not a mapping, names a field ``base`` lacks (the valid ones
+            are listed) or a value its checks refuse.
+    """
+    over = dict(options or {}).get(key, {})
+    if not isinstance(over, Mapping):
+        raise ConfigError(f"--option {key} must be a mapping, e.g. {example}, got {over!r}")
+    valid = [f.name for f in dataclasses.fields(base)]  # type: ignore[arg-type]
+    unknown = [str(k) for k in over if k not in valid]
+    if unknown:
+        raise ConfigError(
+            f"unknown --option {key} key {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
+        )
+    try:
+        return dataclasses.replace(base, **over)  # type: ignore[type-var]
+    except CadelacError as exc:
+        raise ConfigError(f"--option {key}: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--option {key}: invalid value ({exc})") from None

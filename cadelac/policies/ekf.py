@@ -15,7 +15,6 @@ Either takes the option ``ekf`` (a mapping of ``EKFSettings`` fields) on top of 
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -24,36 +23,14 @@ import numpy as np
 from cadelac.control.controllers import ekf_mpc
 from cadelac.control.ekf_controller import EKFMPCController
 from cadelac.control.settings import TUNED_EKF, EKFSettings
-from cadelac.errors import CadelacError, ConfigError
-from cadelac.policies.base import PolicyContext
+from cadelac.policies.base import PolicyContext, settings_option
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
 
 
 def _ekf_settings(base: EKFSettings, options: Mapping[str, Any] | None) -> EKFSettings:
-    """``base`` with the fields of the ``ekf`` option replaced.
-
-    Raises:
-        ConfigError: the option is not a mapping, names an unknown field or a bad value.
-    """
-    over = dict(options or {}).get("ekf", {})
-    if not isinstance(over, Mapping):
-        raise ConfigError(
-            f"--option ekf must be a mapping of EKF settings, e.g. ekf={{wrench: true}}, "
-            f"got {over!r}"
-        )
-    valid = [f.name for f in dataclasses.fields(EKFSettings)]
-    unknown = [str(k) for k in over if k not in valid]
-    if unknown:
-        raise ConfigError(
-            f"unknown --option ekf key {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
-        )
-    try:
-        return dataclasses.replace(base, **over)
-    except CadelacError as exc:
-        raise ConfigError(f"--option ekf: {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"--option ekf: invalid value ({exc})") from None
+    """``base`` with the fields of the ``ekf`` option replaced (see :func:`settings_option`)."""
+    return settings_option(options, "ekf", base, "ekf={wrench: true}")
 
 
 class _EKFPolicy(MPCPolicy):

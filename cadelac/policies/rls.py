@@ -16,7 +16,6 @@ Option ``rls``: a mapping of :class:`~cadelac.online.payload_rls.RLSConfig` fiel
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -24,39 +23,17 @@ import numpy as np
 
 from cadelac.control.controllers import oracle_mpc
 from cadelac.control.prediction_models import OraclePrediction
-from cadelac.errors import CadelacError, ConfigError
 from cadelac.online.payload_rls import PayloadRLS, RLSConfig, point_mass_parameters
-from cadelac.policies.base import PolicyContext
+from cadelac.policies.base import PolicyContext, settings_option
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
 from cadelac.robot.payload import NO_PAYLOAD, Payload
 
 
 def _rls_config(options: Mapping[str, Any] | None) -> RLSConfig:
-    """:class:`RLSConfig` from the ``rls`` option.
-
-    Raises:
-        ConfigError: not a mapping, an unknown field, or a bad value (e.g. a forgetting factor
-            outside (0, 1]).
-    """
-    raw = dict(options or {}).get("rls", {})
-    if not isinstance(raw, Mapping):
-        raise ConfigError(
-            f"--option rls must be a mapping of RLS settings, e.g. rls={{forgetting: 0.99}}, "
-            f"got {raw!r}"
-        )
-    valid = [f.name for f in dataclasses.fields(RLSConfig)]
-    unknown = [str(k) for k in raw if k not in valid]
-    if unknown:
-        raise ConfigError(
-            f"unknown --option rls key {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
-        )
-    try:
-        return RLSConfig(**raw)
-    except CadelacError as exc:
-        raise ConfigError(f"--option rls: {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"--option rls: invalid value ({exc})") from None
+    """:class:`RLSConfig` from the ``rls`` option (see :func:`settings_option`), e.g. a
+    forgetting factor outside (0, 1] is refused."""
+    return settings_option(options, "rls", RLSConfig(), "rls={forgetting: 0.99}")
 
 
 @register_policy("rls")
