@@ -8,7 +8,9 @@ with ``PYTHONPATH=<worktree>`` (and the worktree as working directory, so neithe
 editable install nor the caller's checkout leaks in), round by round, alternating the
 order within each round (base, head; head, base; ...), so that a shared machine's load
 drifts bias neither revision. It prints one table: per metric the median over rounds for
-each revision, their ratio head/base, and the spread (min-max over rounds).
+each revision, their ratio head/base, the median of the per-round ratios ("paired": the two
+runs of a round are back to back, so they share the machine's load) and the spread
+(min-max over rounds). An even ``--rounds`` puts each revision first equally often.
 
 How the numbers come back: the benchmark scripts of old revisions have no machine-readable
 output, and a driver importing the old API would time different code than the script a
@@ -25,12 +27,12 @@ loudly, with the output kept under ``--dir``.
 
 Each run's raw output is written to ``DIR/logs``. ``mpc`` runs ``--steps 300 --repeat 2``
 and ``train`` ``--rounds 3 --steps 5 --threads 1`` by default (``--bench-args`` replaces
-them): one run then takes about 45 s (``mpc``, three controller builds in a fresh cache
-included) and about 90 s (``train``, the objective's compilation included) on a loaded
-2-core VM, so ``--bench mpc --rounds 5`` and ``--bench train --rounds 3`` take about ten
-minutes each. Every revision gets its own TorchInductor cache under ``DIR`` so that neither
-profits from the other's compiled kernels; the MPC benchmark builds in a fresh cache each
-run by itself.
+them). On this 2-core VM, shared with two background processes, one run takes 20-50 s
+(``mpc``: three controller builds in a fresh cache included) and about 90 s (``train``:
+the objective's compilation included), so ``--bench mpc --rounds 10`` and ``--bench train
+--rounds 4`` take about ten minutes each. Every revision gets its own TorchInductor cache
+under ``DIR`` so that neither profits from the other's compiled kernels; the MPC benchmark
+builds in a fresh cache each run by itself.
 
 Not a test: numbers depend on the machine and its load (printed before and after).
 """
@@ -51,7 +53,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 SCRIPTS = {"mpc": "bench/bench_mpc.py", "train": "bench/bench_train.py"}
-DEFAULT_ARGS = {"mpc": "--steps 300 --repeat 2", "train": "--rounds 3 --steps 5 --threads 1"}
+DEFAULT_ARGS = {"mpc": "--steps 300 --repeat 2", "train": "--rounds 5 --steps 10 --threads 1"}
 MPC_COLUMNS = (
     ("median", "ms"),
     ("p90", "ms"),
@@ -164,7 +166,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="runs per revision, alternating")
     ap.add_argument("--bench-args", default=None, help="arguments of the benchmark script")
     ap.add_argument("--dir", type=Path, default=None, help="worktrees, caches and logs")
-    ap.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[1])
+    ap.add_argument(
+        "--repo",
+        type=Path,
+        default=Path(__file__).resolve().parents[1],
+        help="where --base and --head are resolved (default: the checkout of this script)",
+    )
     ap.add_argument("--python", default=sys.executable)
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args(argv)
@@ -202,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     width = max(len(k) for k in keys)
     hdr = (
         f"{'metric (median over rounds)':<{width}} {'base':>9} {'head':>9} {'head/base':>9} "
+        f"{'paired':>7} "
         f"{'base min-max':>17} {'head min-max':>17}"
     )
     print(hdr)
@@ -212,9 +220,18 @@ def main(argv: list[str] | None = None) -> int:
         h = [res[key] for res in results["head"]]
         mb, mh = statistics.median(b), statistics.median(h)
         ratio = mh / mb if mb else float("nan")
-        table[key] = {"base": mb, "head": mh, "ratio": ratio, "base_all": b, "head_all": h}
+        per_round = [y / x for x, y in zip(b, h, strict=True) if x]
+        paired = statistics.median(per_round) if per_round else float("nan")
+        table[key] = {
+            "base": mb,
+            "head": mh,
+            "ratio": ratio,
+            "paired_ratio": paired,
+            "base_all": b,
+            "head_all": h,
+        }
         print(
-            f"{key:<{width}} {_fmt(mb):>9} {_fmt(mh):>9} {ratio:>9.3f} "
+            f"{key:<{width}} {_fmt(mb):>9} {_fmt(mh):>9} {ratio:>9.3f} {paired:>7.3f} "
             f"{_fmt(min(b)) + '-' + _fmt(max(b)):>17} {_fmt(min(h)) + '-' + _fmt(max(h)):>17}"
         )
     print(
