@@ -28,8 +28,10 @@ Then it compares, between the two output folders:
         [--controllers nominal,cadelac --scenarios chirp]
 
 Worktrees are created (or reused) under ``OUT/trees`` as in ``bench_versions.py``; each
-revision builds its C code in its own cache (``CADELAC_CACHE_DIR=OUT/<rev>/cache``), so
-neither reuses the other's libraries. ``--workers 1`` throughout.
+revision writes to ``OUT/<sha>`` and builds its C code in its own cache
+(``CADELAC_CACHE_DIR=OUT/<sha>/cache``), so neither reuses the other's libraries. A
+revision already run in ``OUT`` with the same settings is reused (``--force`` reruns it),
+so ``A`` vs ``B`` then ``B`` vs ``C`` runs ``B`` once. ``--workers 1`` throughout.
 """
 
 from __future__ import annotations
@@ -234,9 +236,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trajs", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--max-train-windows", type=int, default=4096)
-    ap.add_argument("--controllers", default="nominal,cadelac")
-    ap.add_argument("--scenarios", default="chirp")
-    ap.add_argument("--compare-only", action="store_true", help="reuse the two runs in OUT")
+    ap.add_argument(
+        "--controllers", default="nominal,cadelac", help="the demo's: nominal,ekf,cadelac,oracle"
+    )
+    ap.add_argument("--scenarios", default="chirp", help="the demo's: chirp,lemniscate,pick-place")
+    ap.add_argument("--force", action="store_true", help="rerun a revision already run in OUT")
     args = ap.parse_args(argv)
     settings = {
         "envs": args.envs,
@@ -251,11 +255,15 @@ def main(argv: list[str] | None = None) -> int:
     outs = {}
     for k in ("base", "head"):
         sha = git(args.repo, "rev-parse", "--verify", f"{getattr(args, k)}^{{commit}}")
-        outs[k] = args.out / f"{k}-{sha[:12]}"
-        if not args.compare_only:
-            wt = worktree(args.repo, sha, args.out / "trees")
-            print(f"{k} {sha[:12]}: running the small demo → {outs[k]}", flush=True)
-            run_revision(wt, outs[k], args.python, settings)
+        outs[k] = args.out / sha[:12]
+        done = outs[k] / "done.json"
+        if done.is_file() and json.loads(done.read_text()) == settings and not args.force:
+            print(f"{k} {sha[:12]}: reusing {outs[k]}", flush=True)
+            continue
+        wt = worktree(args.repo, sha, args.out / "trees")
+        print(f"{k} {sha[:12]}: running the small demo → {outs[k]}", flush=True)
+        run_revision(wt, outs[k], args.python, settings)
+        done.write_text(json.dumps(settings))
     notes = compare(outs["base"] / "demo", outs["head"] / "demo")
     print("IDENTICAL" if not notes else f"{len(notes)} differences:")
     for n in notes[:200]:
