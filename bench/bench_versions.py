@@ -27,10 +27,11 @@ loudly, with the output kept under ``--dir``.
 
 Each run's raw output is written to ``DIR/logs``. ``mpc`` runs ``--steps 300 --repeat 2``
 and ``train`` ``--rounds 3 --steps 5 --threads 1`` by default (``--bench-args`` replaces
-them). On this 2-core VM, shared with two background processes, one run takes 20-50 s
-(``mpc``: three controller builds in a fresh cache included) and about 90 s (``train``:
-the objective's compilation included), so ``--bench mpc --rounds 10`` and ``--bench train
---rounds 4`` take about ten minutes each. Every revision gets its own TorchInductor cache
+them). On this 2-core VM, shared with two background processes, one run takes about 22 s
+(``mpc``: three controller builds in a fresh cache included) and about 16 s (``train``,
+once the revision's compiled objective is cached; its first run compiles, 30-60 s more),
+so ``--bench mpc --rounds 10`` (about 8 min) and ``--bench train --rounds 12`` (about 7 min)
+fit in ten minutes each. Every revision gets its own TorchInductor cache
 under ``DIR`` so that neither profits from the other's compiled kernels; the MPC benchmark
 builds in a fresh cache each run by itself.
 

@@ -235,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--envs", type=int, default=10, help="10: one validation env")
     ap.add_argument("--trajs", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=3)
-    ap.add_argument("--max-train-windows", type=int, default=4096)
+    ap.add_argument("--max-train-windows", type=int, default=4096, help="0: all")
+    ap.add_argument("--eval-envs", type=int, default=1, help="the demo's: 2")
     ap.add_argument(
         "--controllers", default="nominal,cadelac", help="the demo's: nominal,ekf,cadelac,oracle"
     )
@@ -249,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         "max_train_windows": args.max_train_windows,
         "controllers": args.controllers.split(","),
         "scenarios": args.scenarios.split(","),
-        "eval_envs": 1,
+        "eval_envs": args.eval_envs,
         "eval_trajs": 1,
     }
     outs = {}
