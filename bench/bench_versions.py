@@ -21,12 +21,12 @@ reader runs. So both revisions' scripts run unchanged and their printed tables a
 style) plus its "first compiled step" line. A run whose output does not parse fails
 loudly, with the output kept under ``--dir``.
 
-    .venv/bin/python bench/bench_versions.py --base 97e9e0f --head HEAD --bench mpc --rounds 5
-    .venv/bin/python bench/bench_versions.py --base 97e9e0f --bench train --rounds 3
+    .venv/bin/python bench/bench_versions.py --base 97e9e0f --head HEAD --bench mpc --rounds 10
+    .venv/bin/python bench/bench_versions.py --base 97e9e0f --bench train --rounds 12
         [--dir DIR] [--bench-args "..."] [--python PY] [--json FILE]
 
 Each run's raw output is written to ``DIR/logs``. ``mpc`` runs ``--steps 300 --repeat 2``
-and ``train`` ``--rounds 3 --steps 5 --threads 1`` by default (``--bench-args`` replaces
+and ``train`` ``--rounds 5 --steps 10 --threads 1`` by default (``--bench-args`` replaces
 them). On this 2-core VM, shared with two background processes, one run takes about 22 s
 (``mpc``: three controller builds in a fresh cache included) and about 16 s (``train``,
 once the revision's compiled objective is cached; its first run compiles, 30-60 s more),
