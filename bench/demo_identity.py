@@ -40,6 +40,7 @@ import argparse
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -66,6 +67,9 @@ print("skipped:", rep.skipped, "report:", rep.report, flush=True)
 
 
 def run_revision(wt: Path, out: Path, python: str, settings: dict[str, Any]) -> None:
+    # A fresh output: the demo resumes a run directory it finds (with that run's config).
+    shutil.rmtree(out / "demo", ignore_errors=True)
+    (out / "done.json").unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     env = {
         **os.environ,
