@@ -62,7 +62,7 @@ demo.DEMO_SCENARIOS = tuple(a["scenarios"])
 print("cadelac from", cadelac.__file__, flush=True)
 rep = demo.run_demo(Path(a["out"]), envs=a["envs"], trajs=a["trajs"], workers=1,
                     eval_envs=a["eval_envs"], eval_trajs=a["eval_trajs"], force=True)
-print("skipped:", rep.skipped, "report:", rep.report, flush=True)
+print("skipped:", getattr(rep, "skipped", None), "report:", rep.report, flush=True)
 """
 
 
