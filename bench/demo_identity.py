@@ -8,7 +8,10 @@ revision runs *its own* ``cadelac.demo.run_demo`` (collect, train, evaluate, com
 subprocess with ``PYTHONPATH=<worktree>``, made small through run_demo's own size
 arguments plus three module globals set before the call: the ``quick`` preset's entries
 (``--epochs``, ``--max-train-windows``), ``DEMO_CONTROLLERS`` and ``DEMO_SCENARIOS``.
-Everything else (seeds, configs, code paths) is the revision's own.
+Everything else (seeds, configs, code paths) is the revision's own. At every demo size
+training runs the eager objective (``compile: auto`` compiles only from
+``AUTO_COMPILE_MIN_STEPS`` = 10,000 full batches; the demo's 120 epochs of 30 x 5 are about
+8,000), so the compiled objective is not covered here.
 
 Then it compares, between the two output folders:
 
