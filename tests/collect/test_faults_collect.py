@@ -25,8 +25,11 @@ from cadelac.collect import CollectConfig, collect
 from cadelac.io import dataset_fingerprint, open_dataset
 
 # 6 environments of 2 one-second trajectories on 2 workers: the first shard lands well
-# before the last environment is done.
+# before the last environment is done. The signal tests, which compare with nothing, collect
+# more (LONG_ARGS) so that a loaded machine delaying the test's poll cannot let the collection
+# finish before the signal arrives.
 ARGS = ["--envs", "5", "--trajs", "2", "--duration", "1", "--seed", "3", "--workers", "2"]
+LONG_ARGS = ["--envs", "40", "--trajs", "2", "--duration", "1", "--seed", "3", "--workers", "2"]
 CONFIG = CollectConfig(envs=5, trajs=2, duration=1.0, seed=3)
 ARRAYS = ("t", "q", "qd", "qdd", "qdd_true", "tau", "tau_nom", "tau_res", "q_ref", "qd_ref")
 
@@ -72,7 +75,7 @@ def test_ctrl_c_or_sigterm_stops_cleanly_keeps_shards_and_workers(tmp_path: Path
     """Ctrl-C signals the whole process group (workers included); SIGTERM only the parent.
     Either way: exit 130, no traceback, the finished shards kept, no worker left."""
     out = tmp_path / "cut.h5"
-    proc = start_cli(["collect", *ARGS, "--out", str(out)], tmp_path)
+    proc = start_cli(["collect", *LONG_ARGS, "--out", str(out)], tmp_path)
     wait_until(proc, lambda: bool(shards(out)))
     workers = live_children(proc.pid)  # the pool's workers (and its resource tracker)
     assert len(workers) >= 2

@@ -25,10 +25,12 @@ from cadelac.io import open_dataset
 from cadelac.results import RESULTS_FILE
 from cadelac_cli.main import app
 
-# 10 episodes in chunks of 2 on 2 workers: the first stored episode lands well before the
-# last one is done.
-SCENARIO = ScenarioConfig(envs=2, trajs=5, seed=3, duration=3.0)
-ARGS = ["--controller", "lqr", "--envs", "2", "--trajs", "5", "--duration", "3", "--seed", "3"]
+# 40 episodes on 2 workers: the first stored episode lands long before the last one is done,
+# even when a loaded machine delays the test's poll and the signal (10 episodes raced to the
+# end under a full parallel test run).
+N_EPISODES = 40
+SCENARIO = ScenarioConfig(envs=4, trajs=10, seed=3, duration=3.0)
+ARGS = ["--controller", "lqr", "--envs", "4", "--trajs", "10", "--duration", "3", "--seed", "3"]
 ARRAYS = ("t", "q", "qd", "qdd", "tau", "tau_res", "q_ref", "qd_ref", "tau_pred", "ee_pos")
 
 
@@ -77,7 +79,7 @@ def test_ctrl_c_prints_one_line_keeps_episodes_and_a_rerun_resumes_them(
     assert "Traceback" not in stdout + stderr
     assert_all_end(workers)
     kept = {int(p.stem.removeprefix("ep_")) for p in stored(out)}
-    assert 1 <= len(kept) < 10, "the interrupt must land mid-evaluation"
+    assert 1 <= len(kept) < N_EPISODES, "the interrupt must land mid-evaluation"
     assert not (out / RESULTS_FILE).exists()
 
     # The same settings again (one worker, so that the episodes run here can be seen).
@@ -91,8 +93,8 @@ def test_ctrl_c_prints_one_line_keeps_episodes_and_a_rerun_resumes_them(
     monkeypatch.setattr(runner_module, "_run_chunk", spy)
     progress: list[tuple[int, int]] = []
     evaluate(config(), out, on_progress=lambda d, n: progress.append((d, n)))
-    assert sorted(ran) == sorted(set(range(10)) - kept)
-    assert progress[0] == (len(kept), 10) and progress[-1] == (10, 10)
+    assert sorted(ran) == sorted(set(range(N_EPISODES)) - kept)
+    assert progress[0] == (len(kept), N_EPISODES) and progress[-1] == (N_EPISODES, N_EPISODES)
     assert not (out / PARTIAL_DIR).exists()
     assert_same_evaluation(out, uninterrupted)
 
