@@ -14,9 +14,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _default_sigint() -> None:
+    """In the child, before exec: SIGINT back to its default disposition. A test suite
+    started in the background (``nohup``, ``cmd &`` without job control) inherits SIGINT
+    *ignored*, Python then installs no KeyboardInterrupt handler, and a simulated Ctrl-C
+    would silently do nothing; a terminal's cadelac never starts that way."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_cli(args: Sequence[str], cwd: Path) -> subprocess.Popen[str]:
     """``cadelac ARGS`` in its own session (so a test can signal its whole process group,
-    as a terminal's Ctrl-C does), with piped output."""
+    as a terminal's Ctrl-C does), with SIGINT at its default and piped output."""
     script = Path(sys.executable).with_name("cadelac")  # the installed entry point
     cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "cadelac_cli.main"]
     env = dict(os.environ, COLUMNS="200", PYTHONUNBUFFERED="1")
@@ -28,6 +36,7 @@ def start_cli(args: Sequence[str], cwd: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=_default_sigint,
     )
 
 
@@ -42,6 +51,7 @@ def start_python(code: str, cwd: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=_default_sigint,
     )
 
 
