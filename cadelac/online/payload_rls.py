@@ -52,10 +52,6 @@ The MPC's payload model is a point mass at the hand (``Payload(mass, com)``, the
 model). :meth:`PayloadEstimate.point_mass` gives it from the estimate: ``m`` and ``c = h / m``;
 the rotational inertia about the CoM is estimated and reported but not passed on (exact for
 the point-mass payloads of the simulated scenarios).
-
-Measured (``tests/online/test_payload_rls.py`` setting, the realistic world under the
-collection LQR on an excitation reference, default settings): 2.5, 1.0 and 3.8 kg payloads
-reach their mass within 2 % and ``ΔH`` within 4-16 % (Frobenius) after 2 s.
 """
 
 from __future__ import annotations
@@ -74,7 +70,7 @@ from cadelac.robot.residual import residual_sample
 N_INERTIAL = 10
 """Dynamic parameters of one rigid body: m, m c (3), I (6)."""
 
-#: Prior standard deviation of each parameter, the scale of the initial covariance: a
+#: Prior standard deviation of each parameter (the diagonal of P0's square root): a
 #: payload of up to 4 kg within 0.3 m of the hand (|h| <= 1.2 kg·m, |I| <= ~0.5 kg·m²), and
 #: the friction of a Franka joint (D ~ 0.2 N·m·s/rad, F ~ 1 N·m).
 _PRIOR_STD = {"mass": 4.0, "first": 1.2, "inertia": 0.5, "viscous": 0.5, "coulomb": 2.0}
@@ -88,7 +84,7 @@ class RLSConfig:
         forgetting: lambda per sample, in (0, 1]; 1 = no forgetting. At 50 Hz 0.995 forgets
             with a time constant of 4 s.
         noise_std: measurement noise sigma of the residual torque [N·m] the gain assumes.
-        prior_scale: multiplies the prior standard deviations of the initial covariance.
+        prior_scale: multiplies the prior's standard deviations (the prior is N(0, P0)).
         coulomb_width: velocity scale v_s of the smooth Coulomb column tanh(qd / v_s)
             [rad/s].
         friction: also estimate viscous and Coulomb friction per joint.
