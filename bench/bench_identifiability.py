@@ -22,7 +22,8 @@ the median over all samples of all environments, beside the estimated and true m
 
 It also prints the decomposition of the residual torque that explains the result: the RMS of
 the payload's inertial torque ``ΔH qdd``, of its whole rigid-body torque, of what is left
-(friction and sensor noise) and of ``qdd`` itself, per joint.
+(friction and sensor noise) and of ``qdd`` itself, per joint; ``--scenario lemniscate`` adds the
+RMS acceleration of an evaluation scenario's reference for comparison.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from rich.table import Table
 
 from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
+from cadelac.scenarios import ScenarioConfig, make_episodes
 
 
 def _rms(x: np.ndarray) -> np.ndarray:
@@ -54,6 +56,13 @@ def main() -> None:
         default=0,
         help="fit on windows of WINDOW consecutive samples instead of the whole environment "
         "(e.g. the encoder's n_h = 15): the share is then the median over windows",
+    )
+    ap.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        help="also print the RMS joint acceleration of this evaluation scenario's reference "
+        "(its default episodes), to set beside the data's; repeatable",
     )
     args = ap.parse_args()
 
@@ -135,6 +144,15 @@ def main() -> None:
     t.add_row("RMS qdd [rad/s²]", *(f"{x:.2f}" for x in _rms(D["qdd"])))
     t.add_row("LS share ΔH^_ii/ΔH_ii (median)", *(f"{x:.2f}" for x in share))
     con.print(t)
+    for name in args.scenario:
+        episodes = make_episodes(name, spec, ScenarioConfig())
+        qdd_ref = np.concatenate(
+            [e.reference.evaluate(np.arange(0.0, e.duration, 0.02))[2] for e in episodes]
+        )
+        con.print(
+            f"RMS qdd of the {name} reference ({len(episodes)} episodes), rad/s²: "
+            + ", ".join(f"{x:.2f}" for x in _rms(qdd_ref))
+        )
     m = Table(title="payload mass, least squares (median and IQR over fits)")
     for c in ("env", "true [kg]", "fitted [kg]", "fits"):
         m.add_column(c, justify="right")
