@@ -106,19 +106,14 @@ class Table:
                 continue
             order = sorted(vals, key=lambda k: sign * vals[k])
             first = order[0]
-            with_ci = [k for k in order if self.has_interval(k)]
-            if with_ci:
-                if len(order) < 2 or not all(self.has_interval(k) for k in order[:2]):
-                    out.append(None)
-                    continue
-                second = order[1]
-                if self.lower_is_better:
-                    separated = self.high[first][j] < self.low[second][j]
-                else:
-                    separated = self.low[first][j] > self.high[second][j]
-                out.append(first if separated else None)
-            else:
+            if not any(self.has_interval(k) for k in order):
                 out.append(first)
+            elif len(order) < 2 or not all(self.has_interval(k) for k in order[:2]):
+                out.append(None)
+            elif self.lower_is_better:
+                out.append(first if self.high[first][j] < self.low[order[1]][j] else None)
+            else:
+                out.append(first if self.low[first][j] > self.high[order[1]][j] else None)
         return out
 
 

@@ -223,7 +223,6 @@ class PayloadRLS:
         self._data = model.createData()
         frame = model.frames[nominal.ee_frame_id]
         self.joint = int(frame.parentJoint)
-        self.ee_in_joint: pin.SE3 = frame.placement
         self._hand_to_joint = hand_to_joint_map(frame.placement)
         self._cols = slice(N_INERTIAL * (self.joint - 1), N_INERTIAL * self.joint)
         std = [_PRIOR_STD["mass"]] + [_PRIOR_STD["first"]] * 3 + [_PRIOR_STD["inertia"]] * 6

@@ -41,7 +41,7 @@ def _hold(settings: EKFSettings, steps: int) -> tuple[np.ndarray, np.ndarray, np
 
 
 def test_wrench_ekf_converges_to_the_gravity_wrench_within_one_second() -> None:
-    """Measured: 2 % (force 0.4 %) after 1 s, 0.1 % after 2 s, with the paper's noise."""
+    """With the paper's noise levels: within 5 % after 1 s and 1 % after 2 s."""
     history, force, moment = _hold(EKFSettings(wrench=True), steps=100)  # 2 s at 50 Hz
     for k, tol in ((50, 0.05), (99, 0.01)):  # after 1 s and 2 s
         np.testing.assert_allclose(history[k, :3], force, atol=tol * np.linalg.norm(force))
