@@ -31,7 +31,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from types import FrameType
@@ -70,12 +70,18 @@ def _watch_parent(parent_pid: int) -> None:
     os._exit(1)  # no cleanup to run: the results this worker held have no reader any more
 
 
-def worker_init(parent_pid: int) -> None:
+def worker_init(
+    parent_pid: int,
+    setup: Callable[..., None] | None = None,
+    setup_args: tuple[object, ...] = (),
+) -> None:
     """Initializer of every pool worker: ignore Ctrl-C and die with the parent.
 
     Args:
         parent_pid: the process that started the pool. A worker whose parent already died
             before this ran (so the death signal would never come) exits at once.
+        setup: then called as ``setup(*setup_args)`` (e.g. to keep an input every task
+            shares: it is pickled once per worker, not once per task).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The worker was started with SIGINT blocked (see _Pool); ignored now, it may be unblocked
@@ -88,6 +94,8 @@ def worker_init(parent_pid: int) -> None:
     threading.Thread(
         target=_watch_parent, args=(parent_pid,), name="cadelac-parent-watchdog", daemon=True
     ).start()
+    if setup is not None:
+        setup(*setup_args)
 
 
 @contextlib.contextmanager
@@ -104,13 +112,32 @@ def _sigint_blocked() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+@contextlib.contextmanager
+def _environment(env: Mapping[str, str]) -> Iterator[None]:
+    """``os.environ`` updated with ``env`` within the block (a child started meanwhile
+    inherits it from its first instruction, before any library reads it)."""
+    before = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class _Pool(ProcessPoolExecutor):
-    """A spawn-context pool whose workers start with SIGINT blocked (see the module doc)."""
+    """A spawn-context pool whose workers start with SIGINT blocked (see the module doc)
+    and with :attr:`worker_env` in their environment."""
+
+    worker_env: Mapping[str, str] = {}
 
     def _spawn_process(self) -> None:
         # ProcessPoolExecutor starts its workers here (a private hook of CPython 3.11+);
         # were it renamed, workers would only lose the start-up window's protection.
-        with _sigint_blocked():
+        with _sigint_blocked(), _environment(self.worker_env):
             super()._spawn_process()  # type: ignore[misc]
 
 
@@ -139,7 +166,12 @@ def kill_workers(pool: ProcessPoolExecutor) -> None:
 
 
 @contextlib.contextmanager
-def worker_pool(max_workers: int) -> Iterator[ProcessPoolExecutor]:
+def worker_pool(
+    max_workers: int,
+    setup: Callable[..., None] | None = None,
+    setup_args: tuple[object, ...] = (),
+    env: Mapping[str, str] | None = None,
+) -> Iterator[ProcessPoolExecutor]:
     """A process pool whose workers end with this process, however it ends.
 
     Workers are spawned (not forked: the parent may hold threads, e.g. a progress display,
@@ -150,13 +182,16 @@ def worker_pool(max_workers: int) -> Iterator[ProcessPoolExecutor]:
 
     Submit work from the thread that entered the block: on Linux a worker's death signal
     follows the *thread* that started it, and the pool starts workers on submit.
+    ``setup(*setup_args)`` runs in each worker once it is protected (:func:`worker_init`);
+    ``env`` is added to the environment each worker starts with.
     """
     pool = _Pool(
         max_workers=max_workers,
         mp_context=mp.get_context("spawn"),
         initializer=worker_init,
-        initargs=(os.getpid(),),
+        initargs=(os.getpid(), setup, setup_args),
     )
+    pool.worker_env = dict(env or {})
     try:
         yield pool
     except BrokenProcessPool:

@@ -17,12 +17,15 @@ from rich.progress import (
 from rich.table import Table
 
 from cadelac.collect import CollectConfig, CollectSummary, EnvResult, collect
+from cadelac.executors import DEFAULT_EXECUTOR
 from cadelac.io.paths import check_output_file
 from cadelac_cli.common import (
+    EXECUTOR_HELP,
+    RAY_ADDRESS_HELP,
     SET_HELP,
     WORLD_HELP,
-    check_workers,
     cli_errors,
+    cli_executor,
     config_layers,
     console,
 )
@@ -81,8 +84,14 @@ def collect_command(
         bool, typer.Option("--no-unloaded", help="Do not add the unloaded arm as environment 0.")
     ] = False,
     workers: Annotated[
-        int | None, typer.Option(help="Parallel processes [default: all cores].")
+        int | None,
+        typer.Option(
+            help="Parallel processes [default: all cores]; with --executor ray, tasks at "
+            "once [default: the cluster's CPUs]."
+        ),
     ] = None,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = DEFAULT_EXECUTOR,
+    ray_address: Annotated[str | None, typer.Option("--ray-address", help=RAY_ADDRESS_HELP)] = None,
     config: Annotated[Path | None, typer.Option(help="YAML file with collect config keys.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help=SET_HELP)] = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted collection.")] = False,
@@ -102,7 +111,7 @@ def collect_command(
         }
         cfg = build_config(config_layers(config, set_, "collect"), flags)
         check_output_file(out)
-        check_workers(workers)
+        runner = cli_executor(executor, workers, ray_address)
         progress = Progress(
             TextColumn("[bold]collect"),
             BarColumn(),
@@ -135,25 +144,27 @@ def collect_command(
             f"collecting {len(cfg.env_ids)} environments × {cfg.trajs} trajectories × "
             f"{cfg.duration:g} s at {1 / cfg.sim.control_dt:g} Hz = {cfg.total_samples:,} samples"
         )
-        try:
-            # Not ``with progress``: that would draw the bar before the input checks.
-            summary = collect(
-                cfg,
-                out,
-                workers=workers,
-                force=force,
-                resume=resume,
-                on_start=on_start,
-                on_env_done=on_env_done,
-            )
-        except KeyboardInterrupt:
-            console.print(
-                f"[yellow]interrupted:[/] finished environments are kept in {out}.partial; "
-                "rerun with --resume to continue"
-            )
-            raise typer.Exit(code=130) from None
-        finally:
-            progress.stop()
+        # Started before the dataset is opened: an unreachable cluster fails here, alone.
+        with runner:
+            try:
+                # Not ``with progress``: that would draw the bar before the input checks.
+                summary = collect(
+                    cfg,
+                    out,
+                    executor=runner,
+                    force=force,
+                    resume=resume,
+                    on_start=on_start,
+                    on_env_done=on_env_done,
+                )
+            except KeyboardInterrupt:
+                console.print(
+                    f"[yellow]interrupted:[/] finished environments are kept in {out}.partial; "
+                    "rerun with --resume to continue"
+                )
+                raise typer.Exit(code=130) from None
+            finally:
+                progress.stop()
         console.print(render_summary(summary))
 
 

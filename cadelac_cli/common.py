@@ -19,6 +19,7 @@ from rich.markup import escape
 
 from cadelac.config import load_yaml, yaml_problem
 from cadelac.errors import CadelacError, ConfigError
+from cadelac.executors import Executor, make_executor
 
 console = Console()
 # soft_wrap: error lines stay whole (copyable, greppable) instead of hard-wrapped at 80 columns.
@@ -56,6 +57,32 @@ def check_workers(workers: int | None) -> int | None:
     if workers is not None and not 1 <= workers <= MAX_WORKERS:
         raise ConfigError(f"--workers must be >= 1 and <= {MAX_WORKERS}, got {workers}")
     return workers
+
+
+EXECUTOR_HELP = (
+    "Where the tasks run: process (a process pool on this machine), inline (this process, "
+    "one task after another: for debugging) or ray (a Ray cluster with --ray-address, else a "
+    "local Ray instance; needs the ray extra). Results are the same on every executor."
+)
+RAY_ADDRESS_HELP = (
+    "Ray cluster to run on with --executor ray: HOST:PORT of its head (what `ray start "
+    "--head` prints), ray://HOST:PORT (Ray Client) or auto. Without it a local Ray instance "
+    "is started for the run."
+)
+
+
+def cli_executor(name: str, workers: int | None, ray_address: str | None) -> Executor:
+    """The executor of ``--executor``, ``--workers`` and ``--ray-address`` (not started).
+
+    Raises:
+        ConfigError: an unknown executor, ``--ray-address`` without ``--executor ray``, a
+            malformed address or worker count.
+    """
+    check_workers(workers)
+    if ray_address is not None and name != "ray":
+        raise ConfigError(f"--ray-address needs --executor ray (got --executor {name})")
+    options: dict[str, Any] = {"address": ray_address} if ray_address is not None else {}
+    return make_executor(name, workers=workers, **options)
 
 
 COMMAND_SECTIONS = ("collect", "train", "eval", "deploy")

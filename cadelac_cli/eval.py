@@ -15,14 +15,17 @@ from cadelac.config import from_mapping, merge, parse_sets, to_plain
 from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
+from cadelac.executors import DEFAULT_EXECUTOR
 from cadelac.io.paths import check_output_dir
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.sim.world import SimConfig
 from cadelac_cli.common import (
+    EXECUTOR_HELP,
+    RAY_ADDRESS_HELP,
     SET_HELP,
     WORLD_HELP,
-    check_workers,
     cli_errors,
+    cli_executor,
     config_layers,
     console,
 )
@@ -107,7 +110,15 @@ def eval_command(
             "[default: robot for lemniscate, pick-place, swing; direct for chirp]."
         ),
     ] = None,
-    workers: Annotated[int, typer.Option(help="Parallel processes.")] = 1,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Parallel processes [default: 1]; with --executor ray, tasks at once "
+            "[default: the cluster's CPUs]."
+        ),
+    ] = None,
+    executor: Annotated[str, typer.Option(help=EXECUTOR_HELP)] = DEFAULT_EXECUTOR,
+    ray_address: Annotated[str | None, typer.Option("--ray-address", help=RAY_ADDRESS_HELP)] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
     mpc: Annotated[
@@ -155,7 +166,9 @@ def eval_command(
         )
         check_eval_seed(cfg)
         out_dir = check_output_dir(out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}")
-        check_workers(workers)
+        if workers is None and executor == "process":
+            workers = 1  # eval's default: one process (collect's is every core)
+        runner = cli_executor(executor, workers, ray_address)
         progress = Progress(
             TextColumn(f"[bold]eval {controller}/{scenario}"),
             BarColumn(),
@@ -171,10 +184,14 @@ def eval_command(
                 progress.start()
             progress.update(task, completed=done, total=total)
 
-        try:
-            result = evaluate(cfg, out_dir, workers=workers, force=force, on_progress=on_progress)
-        finally:
-            progress.stop()
+        # Started before the first episode: an unreachable cluster fails here, alone.
+        with runner:
+            try:
+                result = evaluate(
+                    cfg, out_dir, executor=runner, force=force, on_progress=on_progress
+                )
+            finally:
+                progress.stop()
         console.print(results_table(result.results))
         console.print(timing_table(result.results))
         console.print(f"results in [bold]{out_dir}[/]", soft_wrap=True)

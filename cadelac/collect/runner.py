@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -22,20 +21,14 @@ from cadelac.collect.config import CollectConfig
 from cadelac.collect.episode import run_episode
 from cadelac.control.lqr import ComputedTorqueLQR
 from cadelac.errors import ConfigError, DatasetError
+from cadelac.executors import Executor, make_executor
+from cadelac.executors.local import available_cores
 from cadelac.io import DatasetAttrs, DatasetBuilder, EpisodeRecord, split_envs
-from cadelac.procs import (
-    WorkerDiedError,
-    deferred_interrupts,
-    terminate_as_interrupt,
-    worker_pool,
-)
+from cadelac.procs import WorkerDiedError, deferred_interrupts, terminate_as_interrupt
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.robot.payload import NO_PAYLOAD
 from cadelac.sim.world import ArmSim
 from cadelac.trajectories.excitation import sample_excitation
-
-POLL_S = 0.1
-"""How often the parent looks at Ctrl-C/SIGTERM while it waits for workers."""
 
 
 class EnvResult(NamedTuple):
@@ -84,7 +77,8 @@ def episode_seed(config: CollectConfig, env_id: int, traj_id: int) -> int:
 
 
 def collect_env(config: CollectConfig, env_id: int) -> EnvResult:
-    """Run every trajectory of one environment (the unit of parallel work)."""
+    """Run every trajectory of one environment (the unit of parallel work: an executor's
+    task, ``config`` its shared input)."""
     start = time.perf_counter()
     spec = get_robot(config.robot)
     nominal = NominalModel.for_world(spec, config.sim.world)
@@ -135,23 +129,7 @@ def dataset_attrs(config: CollectConfig) -> DatasetAttrs:
 
 
 def default_workers() -> int:
-    return max(
-        1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    )
-
-
-def _run_pool(
-    config: CollectConfig, todo: list[int], workers: int, finish: Callable[[EnvResult], None]
-) -> None:
-    """Collect the environments ``todo`` in worker processes, ``finish`` each in this one."""
-    # Signals are acted on between waits only (see deferred_interrupts).
-    with worker_pool(min(workers, len(todo))) as pool, deferred_interrupts() as signals:
-        pending: set[Future[EnvResult]] = {pool.submit(collect_env, config, e) for e in todo}
-        while pending:
-            finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                finish(fut.result())
-            signals.check()
+    return available_cores()
 
 
 def collect(
@@ -159,6 +137,7 @@ def collect(
     out: Path,
     *,
     workers: int | None = None,
+    executor: Executor | None = None,
     force: bool = False,
     resume: bool = False,
     on_env_done: Callable[[EnvResult], None] | None = None,
@@ -167,7 +146,10 @@ def collect(
     """Collect ``config`` into ``out`` (HDF5), parallel over environments.
 
     Args:
-        workers: processes (default: all cores); 1 runs in this process.
+        workers: processes (default: all cores); 1 runs in this process. Used when no
+            ``executor`` is given (then a process pool).
+        executor: where the environments run (one task each); the results are bit for
+            bit the same on every executor.
         force: overwrite an existing ``out`` / discard an interrupted collection.
         resume: keep the environments finished by an interrupted collection of the same config.
         on_start: called with (environments to run, samples to collect) before work starts.
@@ -178,11 +160,13 @@ def collect(
 
     Raises:
         KeyboardInterrupt: on Ctrl-C or SIGTERM, after the workers were stopped.
-        WorkerDiedError: a worker process died (killed from outside, out of memory).
+        WorkerDiedError: a worker died more often than the executor retries.
     """
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
+    if executor is None:
+        executor = make_executor("process", workers=workers)
     out = Path(out)
     if not out.parent.exists():
         raise ConfigError(f"output directory {out.parent} does not exist")
@@ -220,17 +204,19 @@ def collect(
 
     # SIGTERM stops like Ctrl-C: finished environments are on disk, the workers are killed.
     with terminate_as_interrupt():
-        if workers == 1 or len(todo) <= 1:
-            for env_id in todo:
-                finish(collect_env(config, env_id))
-        else:
-            try:
-                _run_pool(config, todo, workers, finish)
-            except WorkerDiedError as e:
-                raise WorkerDiedError(
-                    f"{e}; the finished environments are kept in {builder.partial_dir}: "
-                    "rerun with --resume to continue"
-                ) from None
+        try:
+            with executor:
+                executor.map(
+                    collect_env,
+                    [(e,) for e in todo],
+                    lambda i, result: finish(result),
+                    shared=config,
+                )
+        except WorkerDiedError as e:
+            raise WorkerDiedError(
+                f"{e}; the finished environments are kept in {builder.partial_dir}: "
+                "rerun with --resume to continue"
+            ) from None
     summary.seconds = time.perf_counter() - start
     summary.saturated_fraction = sat_sum / max(summary.envs, 1)
 

@@ -7,6 +7,7 @@ numpy in a fraction of a millisecond (no autograd, weights frozen, one thread).
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 from pathlib import Path
@@ -48,6 +49,31 @@ def load_model(
             raise RunDirError(f"checkpoint {p} is unreadable or not weights-only: {e}") from e
     else:
         raise RunDirError(f"no run directory or checkpoint at {p}")
+    return _model_from_state(state, dtype)
+
+
+def load_model_bytes(
+    data: bytes, source: str = "checkpoint", dtype: torch.dtype = torch.float32
+) -> ContextualDeLaN:
+    """:func:`load_model` from a checkpoint file's bytes, read elsewhere (``weights_only=True``).
+
+    The same weights as loading the file: an executor reads the checkpoint once and shares
+    its bytes with every worker. ``source`` names the file in error messages.
+
+    Raises:
+        RunDirError: bytes that are no weights-only checkpoint holding a dict.
+        ConfigError: the checkpoint is not a CaDeLaN checkpoint.
+    """
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as e:
+        raise RunDirError(f"checkpoint of {source} is unreadable or not weights-only: {e}") from e
+    if not isinstance(state, dict):
+        raise RunDirError(f"checkpoint of {source} holds a {type(state).__name__}, expected a dict")
+    return _model_from_state(state, dtype)
+
+
+def _model_from_state(state: Any, dtype: torch.dtype) -> ContextualDeLaN:
     payload: Any = state.get(MODEL_KEY, state) if isinstance(state, dict) else state
     model = ContextualDeLaN.from_payload(payload).to(dtype)
     model.eval()

@@ -22,7 +22,6 @@ import json
 import re
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from cadelac import __version__
 from cadelac.config import bounded, check_fields
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
+from cadelac.executors import Executor, make_executor
 from cadelac.io import DatasetAttrs, EpisodeRecord, open_dataset, write_log
 from cadelac.io.atomic import write_text_atomic
 from cadelac.policies import (
@@ -42,12 +42,7 @@ from cadelac.policies import (
     make_policy,
     policy_class,
 )
-from cadelac.procs import (
-    WorkerDiedError,
-    deferred_interrupts,
-    terminate_as_interrupt,
-    worker_pool,
-)
+from cadelac.procs import WorkerDiedError, deferred_interrupts, terminate_as_interrupt
 from cadelac.results import (
     RESULTS_FILE,
     RESULTS_FORMAT,
@@ -57,11 +52,12 @@ from cadelac.results import (
 )
 from cadelac.results import summary as interval_summary
 from cadelac.robot import NominalModel, get_robot
-from cadelac.scenarios import ScenarioConfig, available_scenarios, make_episodes
+from cadelac.scenarios import EpisodeSpec, ScenarioConfig, available_scenarios, make_episodes
 from cadelac.sim.world import ArmSim, SimConfig
 
-POLL_S = 0.1
-"""How often the parent looks at Ctrl-C/SIGTERM while it waits for workers."""
+CHUNK = 2
+"""Episodes per task when tasks run in parallel: progress and storage stay fine-grained,
+and a worker builds its controller once per task."""
 
 
 @dataclass(frozen=True)
@@ -102,16 +98,36 @@ class EvalConfig:
         return dataclasses.asdict(self)
 
 
-def _run_chunk(config: EvalConfig, indices: list[int]) -> list[RolloutResult]:
+@dataclass(frozen=True)
+class EvalShared:
+    """What every task of one evaluation shares (an executor sends it to each worker once).
+
+    Attributes:
+        config: the evaluation.
+        episodes: the scenario's episodes (references, payloads, seeds), built once here
+            rather than in every worker (IK-based references take seconds).
+        checkpoint: the trained run's best checkpoint file, read once (learned policies).
+    """
+
+    config: EvalConfig
+    episodes: tuple[EpisodeSpec, ...]
+    checkpoint: bytes | None = None
+
+
+def _run_chunk(shared: EvalShared, indices: list[int]) -> list[RolloutResult]:
+    """Run the episodes ``indices`` (one executor task). Each episode's simulator noise is
+    seeded from the episode's own seed, so a result depends on nothing but its episode."""
+    config = shared.config
     spec = get_robot(config.robot)
     nominal = NominalModel.for_world(spec, config.sim.world)
-    episodes = make_episodes(config.scenario, spec, config.scenario_config)
+    episodes = shared.episodes
     context = PolicyContext(
         nominal=nominal,
         dt=config.sim.control_dt,
         horizon=config.horizon,
         run_dir=Path(config.run_dir) if config.run_dir else None,
         options=config.options,
+        checkpoint=shared.checkpoint,
     )
     policy = make_policy(config.controller, context)
     # A scenario with a swinging payload needs the pendulum's hinges in the world.
@@ -138,6 +154,7 @@ def evaluate(
     out_dir: Path,
     *,
     workers: int = 1,
+    executor: Executor | None = None,
     force: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> EvalOutput:
@@ -151,6 +168,9 @@ def evaluate(
     processes end with this process, however it ends (:mod:`cadelac.procs`).
 
     Args:
+        workers: processes, when no ``executor`` is given (then a process pool).
+        executor: where the episodes run (one task per chunk of :data:`CHUNK` episodes);
+            the results are bit for bit the same on every executor.
         force: overwrite existing results; discard stored episodes of an evaluation with
             other settings (stored episodes of these settings are always reused: they are
             what this run would compute).
@@ -161,17 +181,20 @@ def evaluate(
             without ``force``; an unusable ``run_dir``.
         KeyboardInterrupt: on Ctrl-C or SIGTERM, once the workers are stopped; its message
             says how many episodes are kept and how to continue.
-        WorkerDiedError: a worker process died (killed from outside, out of memory); the
-            message says the same.
+        WorkerDiedError: a worker died more often than the executor retries (killed
+            from outside, out of memory, a node lost); the message says the same.
     """
     if workers < 1:
         raise ConfigError("workers must be >= 1")
+    if executor is None:
+        executor = make_executor("process", workers=workers)
     out_dir = Path(out_dir)
     if (out_dir / RESULTS_FILE).exists() and not force:
         raise RunDirError(f"{out_dir} already holds {RESULTS_FILE}; pass --force or another --out")
-    model_fp = _check_run_dir(config)
+    model_fp, checkpoint = _check_run_dir(config)
     spec = get_robot(config.robot)
-    n = len(make_episodes(config.scenario, spec, config.scenario_config))
+    episodes = tuple(make_episodes(config.scenario, spec, config.scenario_config))
+    n = len(episodes)
     attrs = DatasetAttrs(
         robot=config.robot,
         dt=config.sim.control_dt,
@@ -192,10 +215,6 @@ def evaluate(
     todo = [i for i in range(n) if i not in finished]
     if finished and on_progress:
         on_progress(len(finished), n)
-    # Two episodes per task: progress and storage stay fine-grained, and a worker builds its
-    # controller once per task.
-    chunks = [todo[k : k + 2] for k in range(0, len(todo), 2)]
-    n_procs = min(workers, len(chunks))
     start = time.perf_counter()
 
     def keep(indices: list[int], results: list[RolloutResult]) -> None:
@@ -207,19 +226,15 @@ def evaluate(
                 on_progress(len(finished), n)
 
     try:
-        with terminate_as_interrupt():
-            if n_procs <= 1:
-                for i in todo:
-                    keep([i], _run_chunk(config, [i]))
-            else:
-                # Signals are acted on between waits only (see deferred_interrupts).
-                with worker_pool(n_procs) as pool, deferred_interrupts() as signals:
-                    pending = {pool.submit(_run_chunk, config, c): c for c in chunks}
-                    while pending:
-                        done, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                        for fut in done:
-                            keep(pending.pop(fut), fut.result())
-                        signals.check()
+        with terminate_as_interrupt(), executor:
+            size = 1 if executor.slots <= 1 else CHUNK
+            chunks = [todo[k : k + size] for k in range(0, len(todo), size)]
+            executor.map(
+                _run_chunk,
+                [(c,) for c in chunks],
+                lambda k, results: keep(chunks[k], results),
+                shared=EvalShared(config, episodes, checkpoint),
+            )
     except (KeyboardInterrupt, WorkerDiedError) as exc:
         raise type(exc)(
             (f"{exc}; " if isinstance(exc, WorkerDiedError) else "")
@@ -272,8 +287,20 @@ def evaluate(
     return EvalOutput(out_dir, summary)
 
 
-def _check_run_dir(config: EvalConfig) -> str | None:
-    """Check ``config.run_dir`` before any work; the SHA-256 of the checkpoint it serves.
+def model_fingerprint(config: EvalConfig) -> str | None:
+    """The SHA-256 of the checkpoint ``config``'s controller is built from (``None`` for a
+    controller that uses no trained run); what ties stored results to their weights.
+
+    Raises:
+        RunDirError: an unusable ``run_dir``.
+    """
+    return _check_run_dir(config)[0]
+
+
+def _check_run_dir(config: EvalConfig) -> tuple[str | None, bytes | None]:
+    """Check ``config.run_dir`` before any work; the SHA-256 of the checkpoint it serves,
+    and the checkpoint file's bytes (shared with every worker, which loads them instead of
+    the file).
 
     For a controller built from a trained run (``NEEDS_RUN``: cadelac), it must be one
     ``cadelac train`` made, with a readable ``config.yaml`` and ``meta.json``
@@ -283,19 +310,19 @@ def _check_run_dir(config: EvalConfig) -> str | None:
     """
     # Only a controller built from a run loads it; the others ignore --run.
     if not config.run_dir or not policy_class(config.controller).NEEDS_RUN:
-        return None
+        return None, None
     p = Path(config.run_dir)
     if p.is_dir():
         from cadelac.io.rundir import RunDir
 
         p = RunDir.open(p).checkpoint_path("best")
     if not p.is_file():
-        return None
-    h = hashlib.sha256()
-    with p.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+        return None, None
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise RunDirError(f"checkpoint {p} cannot be read ({e.strerror or e})") from None
+    return hashlib.sha256(data).hexdigest(), data
 
 
 PARTIAL_DIR = "episodes.partial"

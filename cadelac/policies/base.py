@@ -48,6 +48,9 @@ class PolicyContext:
         horizon: MPC horizon N (reference nodes ``t + i dt``, i = 0..N).
         run_dir: trained run directory (learned policies).
         options: the policy's options, keys from its :attr:`Policy.OPTIONS`.
+        checkpoint: the bytes of ``run_dir``'s best checkpoint file, when the caller has
+            read them already (an executor shares them with every worker instead of each
+            worker reading the file); the policy then loads the weights from these.
     """
 
     nominal: NominalModel
@@ -55,6 +58,7 @@ class PolicyContext:
     horizon: int
     run_dir: Path | None = None
     options: dict[str, Any] | None = None
+    checkpoint: bytes | None = None
 
 
 class Policy(ABC):

@@ -62,12 +62,19 @@ class CaDeLaCPolicy(MPCPolicy):
         import torch
 
         from cadelac.dynamics.export import export_residual
-        from cadelac.dynamics.runtime import ContextEncoderRuntime, load_model
+        from cadelac.dynamics.runtime import (
+            ContextEncoderRuntime,
+            load_model,
+            load_model_bytes,
+        )
         from cadelac.online.context import ContextEstimator
 
         # One sequence per step: extra intra-op threads only add wake-up latency.
         torch.set_num_threads(1)
-        model = load_model(Path(context.run_dir))
+        if context.checkpoint is not None:  # shared by the executor: the same weights
+            model = load_model_bytes(context.checkpoint, str(context.run_dir))
+        else:
+            model = load_model(Path(context.run_dir))
         runtime = ContextEncoderRuntime(model)
         options = dict(context.options or {})
         self.estimator = ContextEstimator(
