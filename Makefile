@@ -3,8 +3,9 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+RAY_STAMP := $(VENV)/.ray-installed
 
-.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy install-robot test-hardware clean
+.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy bench-executors install-robot install-ray test-hardware clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -15,13 +16,20 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The Ray executor's extra: the tests run the process pool against a local Ray instance.
+$(RAY_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[ray]'
+	touch $(RAY_STAMP)
+
+install-ray: $(RAY_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/cadelac demo
 
-test: $(STAMP)
+test: $(RAY_STAMP)
 	$(BIN)/python -m pytest -n 2 -q
 
-test-all: $(STAMP)
+test-all: $(RAY_STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m ''
 
 lint: $(STAMP)
@@ -56,6 +64,9 @@ test-hardware: install-robot
 
 bench-deploy: $(STAMP)
 	$(BIN)/python bench/bench_deploy.py
+
+bench-executors: $(RAY_STAMP)
+	$(BIN)/python bench/bench_executors.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .import_linter_cache

@@ -128,12 +128,12 @@ def benchmark_command(
                 highlight=False,
             )
 
-        console.print(
-            f"benchmark {escape(str(spec))}: {len(cells)} cells, {total:,} episodes "
-            f"({left:,} to run) into {escape(str(out_dir))}"
-        )
         # Started first (an unreachable cluster fails alone), and only when there is work.
         with runner if left else contextlib.nullcontext():
+            console.print(
+                f"benchmark {escape(str(spec))}: {len(cells)} cells, {total:,} episodes "
+                f"({left:,} to run) into {escape(str(out_dir))}"
+            )
             if left:
                 console.print(f"running on {escape(runner.description)}", highlight=False)
             try:

@@ -140,12 +140,13 @@ def collect_command(
             if elapsed > 0:
                 progress.update(task, rate=f"{done / elapsed:,.0f}/s")
 
-        console.print(
-            f"collecting {len(cfg.env_ids)} environments × {cfg.trajs} trajectories × "
-            f"{cfg.duration:g} s at {1 / cfg.sim.control_dt:g} Hz = {cfg.total_samples:,} samples"
-        )
         # Started before the dataset is opened: an unreachable cluster fails here, alone.
         with runner:
+            console.print(
+                f"collecting {len(cfg.env_ids)} environments × {cfg.trajs} trajectories × "
+                f"{cfg.duration:g} s at {1 / cfg.sim.control_dt:g} Hz = "
+                f"{cfg.total_samples:,} samples"
+            )
             try:
                 # Not ``with progress``: that would draw the bar before the input checks.
                 summary = collect(

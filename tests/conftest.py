@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 import pytest
 
@@ -21,3 +22,26 @@ def panda_spec() -> RobotSpec:
 @pytest.fixture(scope="session")
 def panda_nominal(panda_spec: RobotSpec) -> NominalModel:
     return NominalModel(panda_spec)
+
+
+@pytest.fixture(scope="session")
+def ray_local() -> Iterator[object]:
+    """One local Ray instance of 2 CPUs for the whole session (its start-up takes seconds on
+    two cores); a Ray executor finds it running and uses it as it is."""
+    ray = pytest.importorskip(
+        "ray", reason="the ray extra is not installed (make test installs it)"
+    )
+    import logging
+
+    from cadelac.executors.worker import WORKER_ENV
+
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level=logging.ERROR,
+        runtime_env={"env_vars": dict(WORKER_ENV)},
+    )
+    yield ray
+    ray.shutdown()

@@ -1,4 +1,4 @@
-# A benchmark small enough for the tests: two controllers on two short chirp episodes.
+# A benchmark small enough for the tests: two controllers on four short chirp episodes.
 #   cadelac benchmark bench/specs/tiny.yaml --dry-run
 description: tiny benchmark for the tests
 world: realistic
@@ -7,4 +7,4 @@ controllers:
   - lqr
   - nominal
 scenarios:
-  chirp: {envs: 1, trajs: 2, duration: 0.3}
+  chirp: {envs: 2, trajs: 2, duration: 0.3}

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from cadelac_cli.benchmark import benchmark_command
 from cadelac_cli.collect import collect_command
 from cadelac_cli.demo import demo_command
 from cadelac_cli.deploy import deploy_command
@@ -28,6 +29,10 @@ COMMANDS: dict[str, tuple[Callable[..., None], list[str]]] = {
     "eval": (eval_command, ["--controller", "nominal", "--out", "{tmp}/ev"]),
     "deploy": (deploy_command, ["--robot", "sim", "--controller", "nominal", "--out", "{tmp}/dp"]),
     "demo": (demo_command, ["--out", "{tmp}/demo"]),
+    "benchmark": (
+        benchmark_command,
+        [str(Path(__file__).resolve().parents[2] / "bench/specs/tiny.yaml"), "--out", "{tmp}/b"],
+    ),
 }
 
 
