@@ -35,13 +35,16 @@ def ray_local() -> Iterator[object]:
 
     from cadelac.executors.worker import WORKER_ENV
 
+    # Ray's workers import tasks by module: the tests' own (executor_tasks) from here.
+    here = os.path.dirname(os.path.abspath(__file__))
+    path = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH", "")) if p)
     ray.init(
         address="local",
         num_cpus=2,
         include_dashboard=False,
         log_to_driver=False,
         logging_level=logging.ERROR,
-        runtime_env={"env_vars": dict(WORKER_ENV)},
+        runtime_env={"env_vars": {**WORKER_ENV, "PYTHONPATH": path}},
     )
     yield ray
     ray.shutdown()

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
+
+import executor_tasks as tasks
+import pytest
 
 from cadelac.benchmark import expand, load_spec, run_benchmark
 from cadelac.benchmark.runner import cell_dir
@@ -30,3 +34,22 @@ def test_process_and_ray_give_identical_eval_results(ray_local: object, tmp_path
         assert a["episodes"] == b["episodes"], cell.label  # every episode's metrics
         assert a["intervals"] == b["intervals"], cell.label
     assert ray_local.is_initialized()  # type: ignore[attr-defined]  # left running: shared
+
+
+@pytest.mark.slow
+def test_ray_retries_a_task_whose_worker_died_with_the_same_result(
+    ray_local: object, tmp_path: Path
+) -> None:
+    def run(fn: Any, shared: Any, retries: int = 2) -> dict[int, Any]:
+        got: dict[int, Any] = {}
+        with make_executor("ray", workers=2, retries=retries) as ex:
+            ex.map(fn, [(s,) for s in range(4)], got.__setitem__, shared=shared)
+        return got
+
+    clean = run(tasks.draw, {"base": 5})
+    assert run(tasks.die_once, {"dir": str(tmp_path)}) == clean
+    assert (tmp_path / "ran_1").exists()
+    from cadelac.procs import WorkerDiedError
+
+    with pytest.raises(WorkerDiedError, match="failed 1 time"):
+        run(tasks.always_die, None, retries=0)
