@@ -11,10 +11,13 @@ One chirp evaluation (``--envs × --trajs`` episodes, evaluation seed 7, the rea
 direct mode) runs with ``--workers`` processes of the ``process`` executor and on a local Ray
 instance with as many CPUs, alternating ``--rounds`` times; Ray's start-up is timed apart
 from its run. Both give bit-identical results (checked). Ray's overhead is its run's wall
-time minus the pool's, as a share of the pool's (goal: <= 5 % on the 600-episode study).
+time over the pool's, minus 1 (goal: <= 5 % on the 600-episode study): the median of the
+rounds' ratios, each round's two runs being next to each other under the same outside load.
 The per-task overhead is the wall time per no-op task through each executor's ``map``
 (``--noop-tasks`` tasks, ``--workers`` at once), so it includes the scheduling, the shared
-input's transfer and the result's return. The projection of ``--spec`` (every cell's
+input's transfer and the result's return (for the pool also its processes' start, which a
+benchmark pays once per cell; Ray's workers are started before, as a benchmark starts them
+once for all its cells). The projection of ``--spec`` (every cell's
 episodes, as ``cadelac benchmark --dry-run`` counts them) on N machines of ``--cores`` cores
 assumes every episode costs what one measured episode cost here:
 ``T(N) = start + (episodes · c + tasks · o) / (N · cores)`` with ``c`` the pool's
@@ -138,8 +141,11 @@ def main() -> None:
 
     p, r = statistics.median(times["process"]), statistics.median(times["ray"])
     start = times["ray_start"][0]
-    overhead = (r - p) / p
-    overhead_start = (r + start - p) / p
+    # Per round (the two runs next to each other, under the same outside load), then the
+    # median: on a shared machine the load drifts between rounds more than Ray costs.
+    ratios = [b / a for a, b in zip(times["process"], times["ray"], strict=True)]
+    overhead = statistics.median(ratios) - 1.0
+    overhead_start = overhead + start / p
     core_s = p * args.workers / n  # core-seconds per episode (the pool's)
     per_task_core_s = task_ray * args.workers
 
@@ -152,8 +158,9 @@ def main() -> None:
     console.print(table)
     console.print(f"results identical (aggregates and every episode): {same}")
     console.print(
-        f"Ray's overhead: {100 * overhead:+.1f} % of the pool's wall time "
-        f"({100 * overhead_start:+.1f} % with its start-up); goal <= 5 %"
+        f"Ray's overhead: {100 * overhead:+.1f} % of the pool's wall time (median of the "
+        f"rounds' ratios {', '.join(f'{x:.3f}' for x in ratios)}); with its start-up "
+        f"{100 * overhead_start:+.1f} % on these {n} episodes; goal <= 5 %"
     )
 
     spec = load_spec(args.spec)
@@ -188,6 +195,7 @@ def main() -> None:
                     "times": times,
                     "identical": same,
                     "overhead": overhead,
+                    "ratios": ratios,
                     "overhead_with_start": overhead_start,
                     "per_task_s": {"process": task_process, "ray": task_ray},
                     "core_s_per_episode": core_s,

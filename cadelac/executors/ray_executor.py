@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 from cadelac.errors import CadelacError, ConfigError
-from cadelac.executors.base import POLL_S, Executor, ResultFn, TaskFn
+from cadelac.executors.base import DEFAULT_RETRIES, POLL_S, Executor, ResultFn, TaskFn
 from cadelac.executors.registry import register_executor
 from cadelac.executors.worker import WORKER_ENV, run_remote
 from cadelac.procs import WorkerDiedError, deferred_interrupts
@@ -115,7 +115,10 @@ class RayExecutor(Executor):
     OPTIONS: ClassVar[tuple[str, ...]] = ("address",)
 
     def __init__(
-        self, workers: int | None = None, retries: int = 2, address: str | None = None
+        self,
+        workers: int | None = None,
+        retries: int = DEFAULT_RETRIES,
+        address: str | None = None,
     ) -> None:
         super().__init__(workers, retries)
         if address is not None:

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 import cadelac.evaluate.runner as runner_module
 from cadelac.errors import RunDirError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
-from cadelac.evaluate.runner import PARTIAL_DIR
+from cadelac.evaluate.runner import PARTIAL_DIR, EvalShared
 from cadelac.io import open_dataset
 from cadelac.results import RESULTS_FILE
 from cadelac_cli.main import app
@@ -86,9 +86,9 @@ def test_ctrl_c_prints_one_line_keeps_episodes_and_a_rerun_resumes_them(
     ran: list[int] = []
     real = runner_module._run_chunk
 
-    def spy(cfg: EvalConfig, indices: list[int]) -> Any:
+    def spy(shared: EvalShared, indices: list[int]) -> Any:
         ran.extend(indices)
-        return real(cfg, indices)
+        return real(shared, indices)
 
     monkeypatch.setattr(runner_module, "_run_chunk", spy)
     progress: list[tuple[int, int]] = []

@@ -53,3 +53,18 @@ def test_ray_retries_a_task_whose_worker_died_with_the_same_result(
 
     with pytest.raises(WorkerDiedError, match="failed 1 time"):
         run(tasks.always_die, None, retries=0)
+
+
+@pytest.mark.slow
+def test_collect_on_ray_writes_the_same_dataset_as_the_pool(
+    ray_local: object, tmp_path: Path
+) -> None:
+    from cadelac.collect import CollectConfig, collect
+    from cadelac.io import dataset_fingerprint
+
+    cfg = CollectConfig(envs=2, trajs=2, duration=0.5, seed=3)
+    paths = {}
+    for name in ("process", "ray"):
+        paths[name] = tmp_path / f"{name}.h5"
+        collect(cfg, paths[name], executor=make_executor(name, workers=2))
+    assert dataset_fingerprint(paths["process"]) == dataset_fingerprint(paths["ray"])
