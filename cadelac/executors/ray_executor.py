@@ -108,7 +108,8 @@ class RayExecutor(Executor):
         workers: tasks in flight at once (default: the cluster's CPUs).
 
     A Ray session that is already running in this process (``ray.init`` called before, e.g.
-    by a notebook or a test session) is used as it is and left running.
+    by a notebook or a test session) is used as it is and left running; an ``address`` must
+    then be that session's.
     """
 
     name = "ray"
@@ -134,6 +135,15 @@ class RayExecutor(Executor):
         if self._ray is not None:
             return
         ray = _import_ray()
+        if ray.is_initialized() and self.address not in (None, "auto"):
+            # Connected already (a notebook, a test session): only to the same cluster.
+            check_reachable(self.address)
+            current = ray.get_runtime_context().gcs_address
+            if current != self.address:
+                raise ConfigError(
+                    f"this process is already connected to the Ray cluster at {current}; "
+                    f"it cannot also use {self.address}"
+                )
         if not ray.is_initialized():
             if self.address is not None:
                 check_reachable(self.address)
