@@ -29,7 +29,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from cadelac.train import train_from_cli
+from cadelac.training import train_from_cli
 from cadelac_cli.train import RichTrainProgress, render_result
 
 GOAL = 0.35

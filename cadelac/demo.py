@@ -10,7 +10,7 @@ from cadelac.collect import CollectConfig, collect
 from cadelac.compare import compare
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.scenarios import ScenarioConfig, default_mode
-from cadelac.train import train_from_cli
+from cadelac.training import train_from_cli
 
 DEMO_CONTROLLERS = ("nominal", "ekf-paper", "ekf", "rls", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")

@@ -10,8 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from cadelac.io.paths import check_output_dir
-from cadelac.train import TrainResult, train_from_cli
-from cadelac.training import EpochStats
+from cadelac.training import EpochStats, TrainResult, train_from_cli
 from cadelac_cli.common import SET_HELP, cli_errors, config_layers, console
 
 

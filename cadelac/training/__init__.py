@@ -2,6 +2,7 @@
 
 from cadelac.training.config import PRESETS, NoiseConfig, TrainConfig, resolve_config
 from cadelac.training.data import TrainingData, WindowBatch, WindowSet, load_training_data
+from cadelac.training.entry import train_from_cli
 from cadelac.training.loop import (
     EpochStats,
     TrainCallbacks,
@@ -24,4 +25,5 @@ __all__ = [
     "load_training_data",
     "resolve_config",
     "train",
+    "train_from_cli",
 ]

@@ -141,7 +141,7 @@ def fr3_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from cadelac.control.lqr import LQRConfig
     from cadelac.deploy.feedforward import PolicySpec, build_policy
     from cadelac.deploy.runner import trained_robot
-    from cadelac.train import train_from_cli
+    from cadelac.training import train_from_cli
 
     root = tmp_path_factory.mktemp("fr3_run")
     cfg = CollectConfig(

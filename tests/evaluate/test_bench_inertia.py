@@ -27,7 +27,7 @@ from cadelac.evaluate.inertia import (
 )
 from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
-from cadelac.train import train_from_cli
+from cadelac.training import train_from_cli
 
 N_H = ModelConfig().n_history
 

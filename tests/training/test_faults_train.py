@@ -30,8 +30,7 @@ from cadelac.errors import ConfigError, RunDirError
 from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
 from cadelac.io.rundir import is_untrained
 from cadelac.robot import NominalModel, Payload
-from cadelac.train import train_from_cli
-from cadelac.training import TrainingDivergedError
+from cadelac.training import TrainingDivergedError, train_from_cli
 from cadelac.training import objective as objective_module
 from cadelac_cli.main import app
 

@@ -1,8 +1,8 @@
-"""``train``: the library entry point behind ``cadelac train`` (and the demo).
+"""``train_from_cli``: the library entry point behind ``cadelac train`` (and the demo).
 
-Resolves a :class:`~cadelac.training.TrainConfig` from a preset, an optional YAML file and
-flags, and runs :func:`cadelac.training.train`. The implementation lives in
-:mod:`cadelac.training`.
+Resolves a :class:`~cadelac.training.config.TrainConfig` from a preset, an optional YAML
+mapping and flags (or, when resuming, from the run's stored config), and runs
+:func:`cadelac.training.loop.train`.
 """
 
 from __future__ import annotations
@@ -11,25 +11,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from cadelac.training import (
-    PRESETS,
-    TrainCallbacks,
-    TrainConfig,
-    TrainingDivergedError,
-    TrainResult,
-    resolve_config,
-    train,
-)
-
-__all__ = [
-    "PRESETS",
-    "TrainConfig",
-    "TrainResult",
-    "TrainingDivergedError",
-    "resolve_config",
-    "train",
-    "train_from_cli",
-]
+from cadelac.training.config import TrainConfig, resolve_config
+from cadelac.training.loop import TrainCallbacks, TrainResult, train
 
 
 def train_from_cli(
