@@ -76,10 +76,10 @@ def main() -> None:
             )
             start = time.perf_counter()
             res = evaluate(cfg, out, workers=args.workers)
-            agg = res.results["aggregate"]
+            agg = res.results.aggregate
             print(
-                f"{label:>18} {scenario:<10} {agg['episodes']:4d} episodes, "
-                f"{agg['diverged']:3d} diverged, EE RMSE {1e3 * agg['ee_rmse']:7.1f} mm "
+                f"{label:>18} {scenario:<10} {agg.episodes:4d} episodes, "
+                f"{agg.diverged:3d} diverged, EE RMSE {1e3 * agg.ee_rmse:7.1f} mm "
                 f"({time.perf_counter() - start:.0f} s)",
                 flush=True,
             )

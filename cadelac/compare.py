@@ -15,9 +15,9 @@ in CSV) only where its interval lies wholly below the next best's: overlapping i
 nobody.
 
 Every results file is checked against ``docs/eval_results.md`` before anything is written
-(:func:`check_results`), and the outputs are rendered into a staging directory and moved
-into place only when all of them exist, so a bad input or a full disk leaves the report
-directory as it was.
+(:meth:`cadelac.results.EvalResults.load`), and the outputs are rendered into a staging
+directory and moved into place only when all of them exist, so a bad input or a full disk
+leaves the report directory as it was.
 """
 
 from __future__ import annotations
@@ -25,12 +25,10 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import math
-import re
 import shutil
 import tempfile
 from collections import defaultdict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -40,7 +38,7 @@ import numpy as np
 
 from cadelac.errors import CadelacError
 from cadelac.io.atomic import commit
-from cadelac.results import RESULTS_FILE, RESULTS_FORMAT
+from cadelac.results import EpisodeResult, EvalResults
 from cadelac.results.statistics import (
     DEFAULT_LEVEL,
     DEFAULT_RESAMPLES,
@@ -51,8 +49,6 @@ from cadelac.results.statistics import (
     select,
 )
 
-RESULTS_VERSION = 1
-"""Newest ``version`` of ``eval_results.json`` this code reads."""
 LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")
 """Extra arrays of ``episodes.h5`` that the figures draw."""
 
@@ -117,160 +113,7 @@ class Table:
         return out
 
 
-# Names that become file names (scenario, mode) or table rows (controller): no path
-# separators, no Markdown/CSV structure, so a hostile file cannot write outside --out.
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
-
-
-def _shown(value: Any) -> str:
-    """A JSON value as a short phrase for an error line (containers by kind only)."""
-    if isinstance(value, dict):
-        return "an object"
-    if isinstance(value, list):
-        return f"a list of {len(value)}"
-    text = json.dumps(value)  # null, true, "text", 1.5, NaN: as the file spells them
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-class _Check:
-    """Type checks of one JSON document; every failure names the file and the key path."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def fail(self, key: str, expected: str, value: Any) -> CadelacError:
-        return CadelacError(f"{self.path}: '{key}' must be {expected}, got {_shown(value)}")
-
-    def get(self, obj: dict[str, Any], key: str, where: str) -> Any:
-        if key not in obj:
-            raise CadelacError(f"{self.path}: missing key '{where}{key}'")
-        return obj[key]
-
-    def obj(self, obj: dict[str, Any], key: str, where: str = "") -> dict[str, Any]:
-        v = self.get(obj, key, where)
-        if not isinstance(v, dict):
-            raise self.fail(where + key, "an object", v)
-        return v
-
-    def string(self, obj: dict[str, Any], key: str, where: str = "", *, name: bool = False) -> str:
-        v = self.get(obj, key, where)
-        if not isinstance(v, str) or not v:
-            raise self.fail(where + key, "a non-empty string", v)
-        if name and not _NAME_RE.match(v):
-            raise self.fail(where + key, "a name of letters, digits and _.+- (at most 64)", v)
-        return v
-
-    def integer(self, obj: dict[str, Any], key: str, where: str = "", *, lo: int = 0) -> int:
-        v = self.get(obj, key, where)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise self.fail(where + key, f"an integer >= {lo}", v)
-        return v
-
-    def number(self, obj: dict[str, Any], key: str, where: str = "") -> float:
-        """A finite number >= 0 (every metric of the format is an RMSE, a time or a mass)."""
-        v = self.get(obj, key, where)
-        return self._number(v, where + key)
-
-    def _number(self, v: Any, key: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.fail(key, "a number", v)
-        if not math.isfinite(v):
-            raise CadelacError(f"{self.path}: '{key}' is {_shown(v)} (must be a finite number)")
-        if v < 0:
-            raise self.fail(key, "a number >= 0", v)
-        return float(v)
-
-    def numbers(self, obj: dict[str, Any], key: str, n: int, where: str = "") -> list[float]:
-        v = self.get(obj, key, where)
-        if not isinstance(v, list) or len(v) != n:
-            raise self.fail(where + key, f"a list of {n} numbers (one per joint)", v)
-        return [self._number(x, f"{where}{key}[{j}]") for j, x in enumerate(v)]
-
-
-def check_results(res: Any, path: Path) -> dict[str, Any]:
-    """Check a loaded ``eval_results.json`` against ``docs/eval_results.md``; return it.
-
-    Every documented key must be present with its type: counts are integers >= 0 (``true``
-    is not a count), metrics are finite numbers >= 0 (NaN and inf are refused: a NaN EE
-    error would make any controller look best or worst), per-joint lists have one entry
-    per name of ``joint_names``, and ``aggregate.diverged <= aggregate.episodes``. The
-    scenario, mode and controller must be plain names, because they become file names and
-    table rows.
-
-    Raises:
-        CadelacError: one line naming ``path`` and the offending key (``aggregate.ee_rmse``,
-            ``episodes[2].position_rmse[3]``, ...).
-    """
-    c = _Check(path)
-    if not isinstance(res, dict):
-        raise CadelacError(f"{path}: must hold a JSON object (the eval results), got {_shown(res)}")
-    if res.get("format") != RESULTS_FORMAT:
-        raise CadelacError(f"{path}: not a cadelac eval results file")
-    version = c.integer(res, "version", lo=1)
-    if version > RESULTS_VERSION:
-        raise CadelacError(
-            f"{path}: results version {version} is newer than supported {RESULTS_VERSION}; "
-            "upgrade cadelac"
-        )
-    c.string(res, "cadelac_version")
-    for key in ("controller", "scenario", "mode"):
-        c.string(res, key, name=True)
-    c.string(res, "robot")
-    if c.get(res, "run_dir", "") is not None:
-        c.string(res, "run_dir")
-    c.obj(res, "config")
-    joints = c.get(res, "joint_names", "")
-    if (
-        not isinstance(joints, list)
-        or not joints
-        or not all(isinstance(j, str) and j for j in joints)
-    ):
-        raise c.fail("joint_names", "a non-empty list of joint names", joints)
-    nq = len(joints)
-
-    agg = c.obj(res, "aggregate")
-    n_eps = c.integer(agg, "episodes", "aggregate.", lo=1)
-    diverged = c.integer(agg, "diverged", "aggregate.")
-    if diverged > n_eps:
-        raise c.fail("aggregate.diverged", f"<= aggregate.episodes = {n_eps}", diverged)
-    c.integer(agg, "fallbacks", "aggregate.")
-    for key in ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual"):
-        c.numbers(agg, key, nq, "aggregate.")
-    c.number(agg, "ee_rmse", "aggregate.")
-
-    timing = c.obj(res, "timing_ms")
-    for part in ("total", "model"):
-        t = c.obj(timing, part, "timing_ms.")
-        for key in ("p50", "p99", "max", "mean"):
-            c.number(t, key, f"timing_ms.{part}.")
-        c.integer(t, "deadline_misses", f"timing_ms.{part}.")
-    if c.number(timing, "deadline_ms", "timing_ms.") <= 0:
-        raise c.fail("timing_ms.deadline_ms", "a period > 0 ms", timing["deadline_ms"])
-
-    for status in c.obj(res, "solver_status"):
-        c.integer(res["solver_status"], status, "solver_status.")
-    c.number(res, "wall_seconds")
-
-    episodes = c.get(res, "episodes", "")
-    if not isinstance(episodes, list) or len(episodes) != n_eps:
-        raise c.fail("episodes", f"a list of aggregate.episodes = {n_eps} episodes", episodes)
-    for i, ep in enumerate(episodes):
-        where = f"episodes[{i}]."
-        if not isinstance(ep, dict):
-            raise c.fail(where[:-1], "an object", ep)
-        c.string(ep, "name", where)
-        for key in ("env_id", "traj_id", "samples", "fallbacks"):
-            c.integer(ep, key, where)
-        c.number(ep, "payload_mass", where)
-        if not isinstance(c.get(ep, "diverged", where), bool):
-            raise c.fail(where + "diverged", "true or false", ep["diverged"])
-        for key in ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual"):
-            c.numbers(ep, key, nq, where)
-        c.number(ep, "ee_rmse", where)
-    return res
-
-
-def load_results(dirs: list[Path]) -> list[dict[str, Any]]:
+def load_results(dirs: list[Path]) -> list[EvalResults]:
     """Read and check the ``eval_results.json`` of each directory (or file) in ``dirs``.
 
     Results that share a scenario and mode become one table and must have the same joints;
@@ -279,51 +122,42 @@ def load_results(dirs: list[Path]) -> list[dict[str, Any]]:
 
     Raises:
         CadelacError: a missing, unreadable, non-JSON or malformed file (see
-            :func:`check_results`), or results that cannot share a table.
+            :meth:`EvalResults.from_json`), or results that cannot share a table.
     """
     out = []
-    seen: dict[tuple[str, str, str], Path] = {}
-    joints: dict[tuple[str, str], tuple[Path, list[str]]] = {}
+    seen: dict[tuple[str, str, str], Path | None] = {}
+    joints: dict[tuple[str, str], tuple[Path | None, tuple[str, ...]]] = {}
     for d in dirs:
-        f = d / RESULTS_FILE if d.is_dir() else d
-        if not f.is_file():
-            raise CadelacError(f"{d}: no {RESULTS_FILE} (is it a `cadelac eval` output?)")
-        try:
-            # NaN and Infinity are not JSON; Python's parser accepts them, check_results
-            # refuses them by key.
-            res = json.loads(f.read_text(encoding="utf-8"))
-        except UnicodeDecodeError as exc:
-            raise CadelacError(f"{f}: not valid JSON (not UTF-8 text: {exc.reason})") from None
-        except ValueError as exc:
-            raise CadelacError(f"{f}: not valid JSON ({exc})") from None
-        except OSError as exc:
-            raise CadelacError(f"{f}: cannot read it ({exc.strerror or exc})") from None
-        check_results(res, f)
-        key = (res["scenario"], res["mode"], res["controller"])
-        if key in seen:
+        res = EvalResults.load(d)
+        f = res.source
+        if res.key in seen:
             raise CadelacError(
-                f"{f}: controller '{key[2]}' on {key[0]} ({key[1]}) is also in {seen[key]}; "
-                "compare one result per controller and scenario"
+                f"{f}: controller '{res.controller}' on {res.scenario} ({res.mode}) is also in "
+                f"{seen[res.key]}; compare one result per controller and scenario"
             )
-        seen[key] = f
-        first = joints.setdefault(key[:2], (f, res["joint_names"]))
-        if first[1] != res["joint_names"]:
+        seen[res.key] = f
+        first = joints.setdefault(res.key[:2], (f, res.joint_names))
+        if first[1] != res.joint_names:
             raise CadelacError(
-                f"{f}: joint_names differ from those of {first[0]} for {key[0]} ({key[1]}); "
-                "compare results of the same arm"
+                f"{f}: joint_names differ from those of {first[0]} for {res.scenario} "
+                f"({res.mode}); compare results of the same arm"
             )
-        res["_dir"] = str(f.parent)
         out.append(res)
     return out
 
 
-def _check_logs(results: list[dict[str, Any]]) -> None:
+def _log_path(r: EvalResults) -> Path | None:
+    """The ``episodes.h5`` beside a result read from a file."""
+    return None if r.directory is None else r.directory / "episodes.h5"
+
+
+def _check_logs(results: list[EvalResults]) -> None:
     """The ``episodes.h5`` the figures read must be eval logs with :data:`LOG_ARRAYS`."""
     from cadelac.io import open_dataset
 
     for r in results:
-        log = Path(r["_dir"]) / "episodes.h5"
-        if log.is_file():
+        log = _log_path(r)
+        if log is not None and log.is_file():
             with open_dataset(log) as ds:
                 missing = [k for k in LOG_ARRAYS if k not in ds.array_names]
             if missing:
@@ -344,10 +178,10 @@ _INTERVAL_NOTE = (
 
 
 def _subset_means(
-    episodes: Sequence[Mapping[str, Any]], key: str
+    episodes: Sequence[EpisodeResult], key: str
 ) -> tuple[list[float], list[float], list[float]]:
     """Mean and interval of an episode metric (per joint or scalar) as lists."""
-    iv = bootstrap_mean([e[key] for e in episodes])
+    iv = bootstrap_mean([e.metric(key) for e in episodes])
     return (
         np.atleast_1d(iv.value).tolist(),
         np.atleast_1d(iv.low).tolist(),
@@ -355,20 +189,20 @@ def _subset_means(
     )
 
 
-def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
+def build_tables(results: Sequence[EvalResults]) -> dict[str, list[Table]]:
     """Per scenario: episodes and divergences, residual RMSE, position/velocity RMSE, timing
     and EE reduction tables, each tracking/residual figure on the common subset of episodes
     with its interval (see the module docstring)."""
-    by_scn: dict[str, dict[str, dict[str, Any]]] = defaultdict(dict)
+    by_scn: dict[str, dict[str, EvalResults]] = defaultdict(dict)
     for r in results:
-        by_scn[f"{r['scenario']} ({r['mode']})"][r["controller"]] = r
+        by_scn[f"{r.scenario} ({r.mode})"][r.controller] = r
     paper = paper_tables()
     out: dict[str, list[Table]] = {}
     for scn, ctrls in sorted(by_scn.items()):
-        joints = [f"q{i + 1}" for i in range(len(next(iter(ctrls.values()))["joint_names"]))]
-        names = common_subset({c: r["episodes"] for c, r in ctrls.items()})
-        n_max = max(len(r["episodes"]) for r in ctrls.values())
-        subset = {c: select(r["episodes"], names) for c, r in ctrls.items()} if names else {}
+        joints = [f"q{i + 1}" for i in range(next(iter(ctrls.values())).nq)]
+        names = common_subset({c: r.episodes for c, r in ctrls.items()})
+        n_max = max(len(r.episodes) for r in ctrls.values())
+        subset = {c: select(r.episodes, names) for c, r in ctrls.items()} if names else {}
         note = (
             f"common subset: {len(names)} of {n_max} episodes (none of the {len(ctrls)} "
             f"controllers diverged in them); {_INTERVAL_NOTE}"
@@ -382,10 +216,10 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 ["episodes", "diverged", "diverged [%]", "EE RMSE, all episodes [mm]"],
                 {
                     c: [
-                        float(r["aggregate"]["episodes"]),
-                        float(r["aggregate"]["diverged"]),
-                        100.0 * r["aggregate"]["diverged"] / r["aggregate"]["episodes"],
-                        1e3 * r["aggregate"]["ee_rmse"],
+                        float(r.aggregate.episodes),
+                        float(r.aggregate.diverged),
+                        100.0 * r.aggregate.diverged_fraction,
+                        1e3 * r.aggregate.ee_rmse,
                     ]
                     for c, r in ctrls.items()
                 },
@@ -403,7 +237,7 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 if names:
                     t.rows[c], t.low[c], t.high[c] = _subset_means(subset[c], key)
                 else:
-                    t.rows[c] = list(r["aggregate"][key])
+                    t.rows[c] = list(getattr(r.aggregate, key))
             tabs.append(t)
         tabs.append(
             Table(
@@ -411,10 +245,10 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 ["t_total p50", "t_model p50", "t_total p99", "misses"],
                 {
                     c: [
-                        r["timing_ms"]["total"]["p50"],
-                        r["timing_ms"]["model"]["p50"],
-                        r["timing_ms"]["total"]["p99"],
-                        float(r["timing_ms"]["total"].get("deadline_misses", 0)),
+                        r.timing.total.p50,
+                        r.timing.model.p50,
+                        r.timing.total.p99,
+                        float(r.timing.total.deadline_misses),
                     ]
                     for c, r in ctrls.items()
                 },
@@ -452,8 +286,8 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
             )
             for c, r in ctrls.items():
                 if names:
-                    e = [x["ee_rmse"] for x in subset[c]]
-                    base = [x["ee_rmse"] for x in subset["nominal"]]
+                    e = [x.ee_rmse for x in subset[c]]
+                    base = [x.ee_rmse for x in subset["nominal"]]
                     mm = bootstrap_mean(1e3 * np.asarray(e))
                     red = (
                         paired_reduction(e, base)
@@ -464,7 +298,7 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                     ee.low[c] = [float(mm.low), 100.0 * float(red.low)]
                     ee.high[c] = [float(mm.high), 100.0 * float(red.high)]
                 else:
-                    a, b = r["aggregate"]["ee_rmse"], ctrls["nominal"]["aggregate"]["ee_rmse"]
+                    a, b = r.aggregate.ee_rmse, ctrls["nominal"].aggregate.ee_rmse
                     ee.rows[c] = [1e3 * a, 100.0 * (1.0 - a / b) if b > 0 else 0.0]
             if not names:
                 ee.excluded = set(ctrls)
@@ -541,7 +375,7 @@ def write_csv(tables: dict[str, list[Table]], out_dir: Path) -> list[Path]:
     return paths
 
 
-def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+def make_figures(results: Sequence[EvalResults], out_dir: Path) -> list[Path]:
     """EE paths, joint tracking, residual torque over time (payload markers), RMSE bars."""
     import matplotlib
 
@@ -551,20 +385,20 @@ def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     from cadelac.io import open_dataset
 
     figs: list[Path] = []
-    by_scn: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    by_scn: dict[str, list[EvalResults]] = defaultdict(list)
     for r in results:
-        by_scn[f"{r['scenario']}_{r['mode']}"].append(r)
+        by_scn[f"{r.scenario}_{r.mode}"].append(r)
     for scn, rs in sorted(by_scn.items()):
-        rs = sorted(rs, key=lambda r: r["controller"])
+        rs = sorted(rs, key=lambda r: r.controller)
         first: dict[str, Any] = {}
         for r in rs:
-            log = Path(r["_dir"]) / "episodes.h5"
-            if log.is_file():
+            log = _log_path(r)
+            if log is not None and log.is_file():
                 with open_dataset(log) as ds:
                     names = ds.episode_names
                     # The heaviest episode shows the payload's effect best.
                     eps = [ds.episode(n) for n in names]
-                    first[r["controller"]] = max(eps, key=lambda e: e.payload_mass)
+                    first[r.controller] = max(eps, key=lambda e: e.payload_mass)
         if first:
             fig, ax = plt.subplots(figsize=(6, 5))
             ref = next(iter(first.values())).extra_arrays["ee_ref"]
@@ -601,14 +435,14 @@ def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
             plt.close(fig)
 
         fig, ax = plt.subplots(figsize=(8, 4))
-        nj = len(rs[0]["aggregate"]["position_rmse"])
+        nj = rs[0].nq
         width = 0.8 / len(rs)
         for i, r in enumerate(rs):
             ax.bar(
                 np.arange(nj) + i * width,
-                r["aggregate"]["position_rmse"],
+                r.aggregate.position_rmse,
                 width,
-                label=r["controller"],
+                label=r.controller,
             )
         ax.set_xticks(np.arange(nj) + 0.4 - width / 2, [f"q{j + 1}" for j in range(nj)])
         ax.set_ylabel("position RMSE [rad]")

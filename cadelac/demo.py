@@ -68,11 +68,8 @@ def run_demo(
                 scenario_config=ScenarioConfig(envs=eval_envs, trajs=eval_trajs, seed=1),
             )
             res = evaluate(cfg, d, workers=workers or 1, force=True)
-            a = res.results["aggregate"]
-            log(
-                f"      {scn:<11} {c:<8} EE RMSE {1e3 * a['ee_rmse']:7.2f} mm, "
-                f"diverged {a['diverged']}"
-            )
+            a = res.results.aggregate
+            log(f"      {scn:<11} {c:<8} EE RMSE {1e3 * a.ee_rmse:7.2f} mm, diverged {a.diverged}")
             rep.eval_dirs.append(d)
     log("[4/4] compare")
     _, rep.report = compare(rep.eval_dirs, out / "report")

@@ -16,6 +16,7 @@ from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
+from cadelac.results import EvalResults
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.sim.world import SimConfig
 from cadelac_cli.common import (
@@ -28,38 +29,30 @@ from cadelac_cli.common import (
 )
 
 
-def results_table(results: dict) -> Table:
-    agg = results["aggregate"]
-    joints = [f"q{i + 1}" for i in range(len(agg["position_rmse"]))]
+def results_table(results: EvalResults) -> Table:
+    agg = results.aggregate
+    joints = [f"q{i + 1}" for i in range(results.nq)]
     table = Table(
-        title=f"{results['controller']} on {results['scenario']} ({results['mode']}), "
-        f"{agg['episodes']} episodes, {agg['diverged']} diverged"
+        title=f"{results.controller} on {results.scenario} ({results.mode}), "
+        f"{agg.episodes} episodes, {agg.diverged} diverged"
     )
     table.add_column("metric", style="bold")
     for j in joints:
         table.add_column(j, justify="right")
-    table.add_row(escape("position RMSE [rad]"), *(f"{v:.4f}" for v in agg["position_rmse"]))
-    table.add_row(escape("velocity RMSE [rad/s]"), *(f"{v:.4f}" for v in agg["velocity_rmse"]))
-    table.add_row(escape("residual-torque RMSE [N·m]"), *(f"{v:.3f}" for v in agg["residual_rmse"]))
+    table.add_row(escape("position RMSE [rad]"), *(f"{v:.4f}" for v in agg.position_rmse))
+    table.add_row(escape("velocity RMSE [rad/s]"), *(f"{v:.4f}" for v in agg.velocity_rmse))
+    table.add_row(escape("residual-torque RMSE [N·m]"), *(f"{v:.3f}" for v in agg.residual_rmse))
     return table
 
 
-def timing_table(results: dict) -> Table:
-    t = results["timing_ms"]
+def timing_table(results: EvalResults) -> Table:
     table = Table(
-        title=escape("controller time [ms]") + f" (EE RMSE {results['aggregate']['ee_rmse']:.4f} m)"
+        title=escape("controller time [ms]") + f" (EE RMSE {results.aggregate.ee_rmse:.4f} m)"
     )
     for c in ("", "p50", "p99", "max", "deadline misses"):
         table.add_column(c, justify="right")
-    for key in ("total", "model"):
-        s = t[key]
-        table.add_row(
-            key,
-            f"{s['p50']:.3f}",
-            f"{s['p99']:.3f}",
-            f"{s['max']:.3f}",
-            str(s.get("deadline_misses", 0)),
-        )
+    for key, s in (("total", results.timing.total), ("model", results.timing.model)):
+        table.add_row(key, f"{s.p50:.3f}", f"{s.p99:.3f}", f"{s.max:.3f}", str(s.deadline_misses))
     return table
 
 

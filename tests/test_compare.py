@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import errno
 import json
 import os
@@ -143,14 +144,18 @@ def test_best_is_marked_only_where_intervals_separate() -> None:
 
 def test_a_diverged_episode_leaves_the_common_subset(eval_dirs: list[Path]) -> None:
     loaded = load_results(eval_dirs[:3])
-    by = {r["controller"]: r for r in loaded}
-    first = by["nominal"]["episodes"][0]["name"]
-    by["nominal"]["episodes"][0]["diverged"] = True
-    tables = {t.title: t for t in build_tables(loaded)["chirp (direct)"]}
-    kept = [e for e in by["oracle"]["episodes"] if e["name"] != first]
+    by = {r.controller: r for r in loaded}
+    nominal = by["nominal"]
+    first = nominal.episodes[0]
+    by["nominal"] = dataclasses.replace(
+        nominal,
+        episodes=(dataclasses.replace(first, diverged=True), *nominal.episodes[1:]),
+    )
+    tables = {t.title: t for t in build_tables(list(by.values()))["chirp (direct)"]}
+    kept = [e for e in by["oracle"].episodes if e.name != first.name]
     np.testing.assert_allclose(
         tables["position tracking RMSE"].rows["oracle"],
-        np.mean([e["position_rmse"] for e in kept], axis=0),
+        np.mean([e.position_rmse for e in kept], axis=0),
     )
     assert "common subset: 1 of 2 episodes" in tables["position tracking RMSE"].note
 

@@ -50,6 +50,9 @@ from cadelac.policies import check_option_names, check_policy_options, policy_cl
 from cadelac.results import (
     RESULTS_FILE,
     RESULTS_FORMAT,
+    RESULTS_VERSION,
+    EvalResults,
+    Timing,
     aggregate,
     episode_metrics,
     timing_stats,
@@ -640,33 +643,57 @@ def _write(
             statuses[st] = statuses.get(st, 0) + 1
     total = result.samples["total_ms"]
     model = result.samples["model_ms"]
-    summary: dict[str, Any] = {
-        "format": RESULTS_FORMAT,
-        "version": 1,
-        "cadelac_version": __version__,
-        "controller": config.controller,
-        "scenario": config.reference.split("/")[-1],
-        "mode": mode,
-        "robot": arm,
-        "run_dir": config.run_dir,
-        "config": attrs.config,
-        "joint_names": list(spec.joint_names),
-        "aggregate": (attempt("aggregate", lambda: aggregate(per_episode)) or {})
-        if per_episode
-        else {},
-        "intervals": attempt("intervals", lambda: interval_summary(per_episode))
-        if per_episode
-        else None,
-        "timing_ms": {
-            "total": timing_stats(total[np.isfinite(total)], deadline),
-            "model": timing_stats(model[np.isfinite(model)], deadline),
-            "deadline_ms": deadline,
-        },
-        "solver_status": statuses,
-        "wall_seconds": wall,
-        "episodes": per_episode,
-        "deploy": deploy_info,
-    }
+    timing_ms = Timing(
+        timing_stats(total[np.isfinite(total)], deadline),
+        timing_stats(model[np.isfinite(model)], deadline),
+        deadline,
+    )
+    results: EvalResults | None = None
+    if per_episode:
+        results = attempt(
+            "results",
+            lambda: EvalResults(
+                controller=config.controller,
+                scenario=config.reference.split("/")[-1],
+                mode=mode,
+                robot=arm,
+                run_dir=config.run_dir,
+                config=dict(attrs.config),
+                joint_names=tuple(spec.joint_names),
+                aggregate=aggregate(per_episode),
+                intervals=interval_summary(per_episode),
+                timing=timing_ms,
+                solver_status=statuses,
+                wall_seconds=wall,
+                episodes=tuple(per_episode),
+                cadelac_version=__version__,
+                extra={"deploy": deploy_info},
+            ),
+        )
+    if results is not None:
+        summary = results.to_json()
+    else:
+        # No scored episode (the loop stopped before tracking, or scoring failed): the file
+        # keeps the stop reason and the timings; compare refuses it (no aggregate).
+        summary = {
+            "format": RESULTS_FORMAT,
+            "version": RESULTS_VERSION,
+            "cadelac_version": __version__,
+            "controller": config.controller,
+            "scenario": config.reference.split("/")[-1],
+            "mode": mode,
+            "robot": arm,
+            "run_dir": config.run_dir,
+            "config": attrs.config,
+            "joint_names": list(spec.joint_names),
+            "aggregate": {},
+            "intervals": None,
+            "timing_ms": timing_ms.to_json(),
+            "solver_status": statuses,
+            "wall_seconds": wall,
+            "episodes": [],
+            "deploy": deploy_info,
+        }
     if out_dir is None:
         return summary
 

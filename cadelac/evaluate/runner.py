@@ -31,7 +31,7 @@ import numpy as np
 
 from cadelac import __version__
 from cadelac.config import bounded, check_fields
-from cadelac.errors import ConfigError, RunDirError
+from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.evaluate.rollout import RolloutResult, RolloutSettings, rollout
 from cadelac.io import DatasetAttrs, EpisodeRecord, open_dataset, write_log
 from cadelac.io.atomic import write_text_atomic
@@ -50,7 +50,9 @@ from cadelac.procs import (
 )
 from cadelac.results import (
     RESULTS_FILE,
-    RESULTS_FORMAT,
+    EpisodeResult,
+    EvalResults,
+    Timing,
     aggregate,
     episode_metrics,
     timing_stats,
@@ -130,7 +132,7 @@ def _run_chunk(config: EvalConfig, indices: list[int]) -> list[RolloutResult]:
 @dataclass
 class EvalOutput:
     out_dir: Path
-    results: dict[str, Any]
+    results: EvalResults
 
 
 def evaluate(
@@ -237,28 +239,23 @@ def evaluate(
     for f in ordered:
         for k, v in f.statuses.items():
             statuses[k] = statuses.get(k, 0) + v
-    summary = {
-        "format": RESULTS_FORMAT,
-        "version": 1,
-        "cadelac_version": __version__,
-        "controller": config.controller,
-        "scenario": config.scenario,
-        "mode": config.mode,
-        "robot": config.robot,
-        "run_dir": config.run_dir,
-        "config": config.to_dict(),
-        "joint_names": list(spec.joint_names),
-        "aggregate": aggregate(per_episode),
-        "intervals": interval_summary(per_episode),
-        "timing_ms": {
-            "total": timing_stats(total, deadline),
-            "model": timing_stats(model, deadline),
-            "deadline_ms": deadline,
-        },
-        "solver_status": statuses,
-        "wall_seconds": wall,
-        "episodes": per_episode,
-    }
+    results = EvalResults(
+        controller=config.controller,
+        scenario=config.scenario,
+        mode=config.mode,
+        robot=config.robot,
+        run_dir=config.run_dir,
+        config=config.to_dict(),
+        joint_names=tuple(spec.joint_names),
+        aggregate=aggregate(per_episode),
+        intervals=interval_summary(per_episode),
+        timing=Timing(timing_stats(total, deadline), timing_stats(model, deadline), deadline),
+        solver_status=statuses,
+        wall_seconds=wall,
+        episodes=tuple(per_episode),
+        cadelac_version=__version__,
+        source=out_dir / RESULTS_FILE,
+    )
     # The log from the stored episodes (as a resumed run must), so that every run writes it
     # alike; eval_results.json last: its presence marks a complete evaluation.
     with deferred_interrupts():
@@ -266,10 +263,13 @@ def evaluate(
         write_log(out_dir / "episodes.h5", attrs, records, force=True)
         _write_csv(out_dir / "metrics.csv", per_episode, spec.joint_names)
         write_text_atomic(
-            out_dir / RESULTS_FILE, json.dumps(summary, indent=2), hidden=True, error=RunDirError
+            out_dir / RESULTS_FILE,
+            json.dumps(results.to_json(), indent=2),
+            hidden=True,
+            error=RunDirError,
         )
         store.remove()
-    return EvalOutput(out_dir, summary)
+    return EvalOutput(out_dir, results)
 
 
 def _check_run_dir(config: EvalConfig) -> str | None:
@@ -311,7 +311,7 @@ _TMP_RE = re.compile(r"^\.?(meta\.json|ep_\d{5}\.(json|h5))\.tmp")
 class FinishedEpisode:
     """What the results need of one finished episode (its log stays on disk)."""
 
-    metrics: dict[str, Any]  # computed from the in-memory (float64) record
+    metrics: EpisodeResult  # computed from the in-memory (float64) record
     total_ms: np.ndarray
     model_ms: np.ndarray
     statuses: dict[str, int]
@@ -349,6 +349,7 @@ class EpisodeStore:
     ) -> None:
         self.path = Path(path)
         self.attrs = attrs
+        self.nq = len(attrs.joint_names)
         self.identity = {"format": _PARTIAL_FORMAT, "version": 1, **identity}
         meta = self.path / "meta.json"
         if self.path.exists():
@@ -404,12 +405,12 @@ class EpisodeStore:
             try:
                 d = json.loads(p.read_text(encoding="utf-8"))
                 ep = FinishedEpisode(
-                    metrics=dict(d["metrics"]),
+                    metrics=EpisodeResult.from_json(d["metrics"], self.nq, path=p),
                     total_ms=np.asarray(d["total_ms"], dtype=np.float64),
                     model_ms=np.asarray(d["model_ms"], dtype=np.float64),
                     statuses={str(k): int(v) for k, v in dict(d["statuses"]).items()},
                 )
-            except (OSError, ValueError, KeyError, TypeError):
+            except (OSError, ValueError, KeyError, TypeError, CadelacError):
                 continue  # not whole: the episode is run again
             out[int(m.group(1))] = ep
         return out
@@ -425,7 +426,7 @@ class EpisodeStore:
             statuses={str(k): int(v) for k, v in result.statuses.items()},
         )
         doc = {
-            "metrics": ep.metrics,
+            "metrics": ep.metrics.to_json(),
             "total_ms": ep.total_ms.tolist(),
             "model_ms": ep.model_ms.tolist(),
             "statuses": ep.statuses,
@@ -454,7 +455,7 @@ class EpisodeStore:
             self.path.rmdir()
 
 
-def _write_csv(path: Path, episodes: list[dict[str, Any]], joints: tuple[str, ...]) -> None:
+def _write_csv(path: Path, episodes: list[EpisodeResult], joints: tuple[str, ...]) -> None:
     buf = io.StringIO(newline="")
     w = csv.writer(buf)
     w.writerow(
@@ -475,16 +476,16 @@ def _write_csv(path: Path, episodes: list[dict[str, Any]], joints: tuple[str, ..
         for j, name in enumerate(joints):
             w.writerow(
                 [
-                    e["name"],
-                    e["env_id"],
-                    e["traj_id"],
-                    e["payload_mass"],
-                    e["diverged"],
+                    e.name,
+                    e.env_id,
+                    e.traj_id,
+                    e.payload_mass,
+                    e.diverged,
                     name,
-                    e["position_rmse"][j],
-                    e["velocity_rmse"][j],
-                    e["residual_rmse"][j],
-                    e["ee_rmse"],
+                    e.position_rmse[j],
+                    e.velocity_rmse[j],
+                    e.residual_rmse[j],
+                    e.ee_rmse,
                 ]
             )
     write_text_atomic(path, buf.getvalue(), hidden=True, error=RunDirError)

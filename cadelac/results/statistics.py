@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from cadelac.results.schema import METRICS, EpisodeResult
+
 DEFAULT_RESAMPLES = 2000
 DEFAULT_LEVEL = 0.95
 DEFAULT_SEED = 0
@@ -128,14 +130,14 @@ def paired_reduction(
     return Interval(value, np.minimum(low, value), np.maximum(high, value))
 
 
-def divergence_rate(episodes: Sequence[Mapping[str, Any]]) -> tuple[int, int, float]:
+def divergence_rate(episodes: Sequence[EpisodeResult]) -> tuple[int, int, float]:
     """``(diverged, total, fraction)`` of a controller's episodes."""
     total = len(episodes)
-    diverged = sum(bool(e["diverged"]) for e in episodes)
+    diverged = sum(e.diverged for e in episodes)
     return diverged, total, (diverged / total if total else float("nan"))
 
 
-def common_subset(by_controller: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[str]:
+def common_subset(by_controller: Mapping[str, Sequence[EpisodeResult]]) -> list[str]:
     """Names of the episodes that every controller ran and none diverged, sorted.
 
     A controller that did not run an episode excludes it too: comparing on different episodes
@@ -143,27 +145,23 @@ def common_subset(by_controller: Mapping[str, Sequence[Mapping[str, Any]]]) -> l
     """
     names: set[str] | None = None
     for episodes in by_controller.values():
-        finished = {str(e["name"]) for e in episodes if not bool(e["diverged"])}
+        finished = {e.name for e in episodes if not e.diverged}
         names = finished if names is None else names & finished
     return sorted(names or ())
 
 
-def select(episodes: Sequence[Mapping[str, Any]], names: Sequence[str]) -> list[Mapping[str, Any]]:
+def select(episodes: Sequence[EpisodeResult], names: Sequence[str]) -> list[EpisodeResult]:
     """The episodes named ``names``, in that order.
 
     Raises:
         KeyError: a name the controller did not run.
     """
-    by_name = {str(e["name"]): e for e in episodes}
+    by_name = {e.name: e for e in episodes}
     return [by_name[n] for n in names]
 
 
-#: Episode metrics that aggregate as means over episodes (per joint or scalar).
-METRICS = ("position_rmse", "velocity_rmse", "residual_rmse", "residual_rms_actual", "ee_rmse")
-
-
 def intervals(
-    episodes: Sequence[Mapping[str, Any]],
+    episodes: Sequence[EpisodeResult],
     *,
     metrics: Sequence[str] = METRICS,
     resamples: int = DEFAULT_RESAMPLES,
@@ -173,25 +171,28 @@ def intervals(
     """:func:`bootstrap_mean` of every metric in ``metrics`` over ``episodes`` (one shared
     resampling seed, so the metrics' intervals come from the same resamples)."""
     return {
-        key: bootstrap_mean([e[key] for e in episodes], resamples=resamples, level=level, seed=seed)
+        key: bootstrap_mean(
+            [e.metric(key) for e in episodes], resamples=resamples, level=level, seed=seed
+        )
         for key in metrics
     }
 
 
 def summary(
-    episodes: Sequence[Mapping[str, Any]],
+    episodes: Sequence[EpisodeResult],
     *,
     resamples: int = DEFAULT_RESAMPLES,
     level: float = DEFAULT_LEVEL,
     seed: int = DEFAULT_SEED,
 ) -> dict[str, Any]:
     """The ``intervals`` entry of ``eval_results.json``: bootstrap intervals of every metric
-    of :data:`METRICS` over all episodes (``all``, the figure ``aggregate`` gives) and over the
-    episodes that did not diverge (``finished``, with their count; ``None`` when every episode
-    diverged), as plain data (``{"value", "low", "high"}`` per metric)."""
-    finished = [e for e in episodes if not bool(e["diverged"])]
+    of :data:`~cadelac.results.schema.METRICS` over all episodes (``all``, the figure
+    ``aggregate`` gives) and over the episodes that did not diverge (``finished``, with their
+    count; ``None`` when every episode diverged), as plain data (``{"value", "low",
+    "high"}`` per metric)."""
+    finished = [e for e in episodes if not e.diverged]
 
-    def plain(eps: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    def plain(eps: Sequence[EpisodeResult]) -> dict[str, Any]:
         found = intervals(eps, resamples=resamples, level=level, seed=seed)
         return {k: v.to_dict() for k, v in found.items()}
 

@@ -14,7 +14,7 @@ import pytest
 from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
 from cadelac.io import open_dataset
-from cadelac.results import RESULTS_FILE
+from cadelac.results import RESULTS_FILE, EvalResults
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "eval_results.md"
 SMALL = ScenarioConfig(envs=2, trajs=2, seed=3, duration=0.6)
@@ -130,7 +130,7 @@ def test_force_overwrites(tmp_path: Path) -> None:
     evaluate(cfg, tmp_path)
     out = evaluate(cfg, tmp_path, force=True)
     assert json.loads((tmp_path / RESULTS_FILE).read_text())["wall_seconds"] == pytest.approx(
-        out.results["wall_seconds"]
+        out.results.wall_seconds
     )
 
 
@@ -144,12 +144,14 @@ def test_two_workers_give_the_same_metrics(lqr_out: Path, tmp_path: Path) -> Non
     )
     serial = json.loads((lqr_out / RESULTS_FILE).read_text())
     assert seen[-1] == (4, 4)
-    assert [e["name"] for e in out.results["episodes"]] == [e["name"] for e in serial["episodes"]]
-    for a, b in zip(out.results["episodes"], serial["episodes"], strict=True):
+    assert [e.name for e in out.results.episodes] == [e["name"] for e in serial["episodes"]]
+    for a, b in zip(out.results.episodes, serial["episodes"], strict=True):
         for key in ("position_rmse", "velocity_rmse", "residual_rmse", "ee_rmse"):
-            np.testing.assert_allclose(a[key], b[key], rtol=1e-12, atol=0)
+            np.testing.assert_allclose(a.metric(key), b[key], rtol=1e-12, atol=0)
     for key in ("position_rmse", "residual_rmse", "ee_rmse", "diverged"):
-        np.testing.assert_allclose(out.results["aggregate"][key], serial["aggregate"][key])
+        np.testing.assert_allclose(getattr(out.results.aggregate, key), serial["aggregate"][key])
+    # The typed results are the file's contents, read back identically.
+    assert EvalResults.load(tmp_path) == out.results
 
 
 def test_swing_scenario_runs_with_its_pendulum(tmp_path: Path) -> None:
@@ -157,8 +159,8 @@ def test_swing_scenario_runs_with_its_pendulum(tmp_path: Path) -> None:
         controller="lqr", scenario="swing", scenario_config=ScenarioConfig(duration=1.0)
     )
     res = evaluate(cfg, tmp_path).results
-    assert res["aggregate"]["episodes"] == 1 and res["aggregate"]["diverged"] == 0
-    assert res["episodes"][0]["payload_mass"] == 2.0
+    assert res.aggregate.episodes == 1 and res.aggregate.diverged == 0
+    assert res.episodes[0].payload_mass == 2.0
     with open_dataset(tmp_path / "episodes.h5") as ds:
         ep = ds.episode(ds.episode_names[0])
         assert ep.extra_arrays["pendulum_angle"].shape == (50, 2)

@@ -99,7 +99,7 @@ def test_nominal_predicts_no_residual(mpc_runs: dict[str, RolloutResult]) -> Non
     r = mpc_runs["nominal"]
     assert np.all(r.record.extra_arrays["tau_pred"] == 0.0)
     m = episode_metrics(r.record, r.diverged)
-    assert m["residual_rmse"] == m["residual_rms_actual"]
+    assert m.residual_rmse == m.residual_rms_actual
 
 
 def test_oracle_predicts_the_residual_and_tracks_better(
@@ -107,13 +107,13 @@ def test_oracle_predicts_the_residual_and_tracks_better(
 ) -> None:
     m_nom = episode_metrics(mpc_runs["nominal"].record, False)
     m_orc = episode_metrics(mpc_runs["oracle"].record, False)
-    actual = np.asarray(m_orc["residual_rms_actual"])
-    err = np.asarray(m_orc["residual_rmse"])
+    actual = np.asarray(m_orc.residual_rms_actual)
+    err = np.asarray(m_orc.residual_rmse)
     # It knows the payload: the residual it predicts is off by a few per cent of its size
     # (what remains is the finite-difference acceleration within the 20 ms hold).
     assert np.all(err <= 0.05 * actual + 0.02)
-    assert m_orc["ee_rmse"] < 0.2 * m_nom["ee_rmse"]
-    assert np.mean(m_orc["position_rmse"]) < 0.2 * np.mean(m_nom["position_rmse"])
+    assert m_orc.ee_rmse < 0.2 * m_nom.ee_rmse
+    assert np.mean(m_orc.position_rmse) < 0.2 * np.mean(m_nom.position_rmse)
     assert mpc_runs["oracle"].statuses == {"ok": 50}
     assert mpc_runs["oracle"].record.payload_mass == 3.0
 
@@ -217,11 +217,11 @@ def test_diverging_rollout_is_flagged_kept_and_finite(
     bad = episode_metrics(r.record, r.diverged)
     good = episode_metrics(mpc_runs["nominal"].record, False)
     agg = aggregate([bad, good])
-    assert agg["episodes"] == 2 and agg["diverged"] == 1
-    assert agg["ee_rmse"] == pytest.approx((bad["ee_rmse"] + good["ee_rmse"]) / 2)
+    assert agg.episodes == 2 and agg.diverged == 1
+    assert agg.ee_rmse == pytest.approx((bad.ee_rmse + good.ee_rmse) / 2)
     np.testing.assert_allclose(
-        agg["position_rmse"],
-        (np.asarray(bad["position_rmse"]) + np.asarray(good["position_rmse"])) / 2,
+        agg.position_rmse,
+        (np.asarray(bad.position_rmse) + np.asarray(good.position_rmse)) / 2,
     )
 
 

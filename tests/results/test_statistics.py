@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cadelac.results import EpisodeResult
 from cadelac.results.statistics import (
     bootstrap_mean,
     common_subset,
@@ -58,8 +59,26 @@ def test_pairing_removes_the_shared_episode_difficulty() -> None:
     assert paired.low < 0.5 < paired.high
 
 
+def _ep(name: str, ee: float = 0.1, div: bool = False) -> EpisodeResult:
+    return EpisodeResult(
+        name=name,
+        env_id=0,
+        traj_id=0,
+        payload_mass=1.0,
+        samples=10,
+        diverged=div,
+        position_rmse=(ee,) * 7,
+        velocity_rmse=(ee,) * 7,
+        residual_rmse=(ee,) * 7,
+        residual_rms_actual=(1.0,) * 7,
+        ee_rmse=ee,
+    )
+
+
 def test_a_diverged_episode_never_enters_the_common_subset() -> None:
-    ep = lambda name, div: {"name": name, "diverged": div}  # noqa: E731
+    def ep(name: str, div: bool) -> EpisodeResult:
+        return _ep(name, div=div)
+
     runs = {
         "nominal": [ep("a", False), ep("b", True), ep("c", False), ep("d", False)],
         "cadelac": [ep("a", False), ep("b", False), ep("c", True), ep("d", False)],
@@ -67,15 +86,15 @@ def test_a_diverged_episode_never_enters_the_common_subset() -> None:
     }
     assert common_subset(runs) == ["a", "d"]
     assert divergence_rate(runs["nominal"]) == (1, 4, 0.25)
-    assert [e["name"] for e in select(runs["ekf"], ["d", "a"])] == ["d", "a"]
+    assert [e.name for e in select(runs["ekf"], ["d", "a"])] == ["d", "a"]
     with pytest.raises(KeyError):
         select(runs["ekf"], ["c"])
 
 
-def test_intervals_of_episode_dicts_and_separation() -> None:
+def test_intervals_of_episodes_and_separation() -> None:
     rng = np.random.default_rng(2)
-    good = [{"ee_rmse": v} for v in rng.normal(0.03, 0.003, 100)]
-    bad = [{"ee_rmse": v} for v in rng.normal(0.15, 0.01, 100)]
+    good = [_ep(f"g{i}", v) for i, v in enumerate(rng.normal(0.03, 0.003, 100))]
+    bad = [_ep(f"b{i}", v) for i, v in enumerate(rng.normal(0.15, 0.01, 100))]
     a = intervals(good, metrics=("ee_rmse",))["ee_rmse"]
     b = intervals(bad, metrics=("ee_rmse",))["ee_rmse"]
     assert bool(a.separates_below(b)) and not bool(b.separates_below(a))
@@ -100,19 +119,10 @@ def test_bad_inputs_are_refused(call, message: str) -> None:  # type: ignore[no-
 def test_summary_has_all_and_finished_episodes() -> None:
     from cadelac.results import aggregate, summary
 
-    def ep(name: str, ee: float, div: bool) -> dict:
-        return {
-            "name": name,
-            "diverged": div,
-            "fallbacks": 0,
-            "ee_rmse": ee,
-            **{k: [ee] * 7 for k in ("position_rmse", "velocity_rmse", "residual_rmse")},
-            "residual_rms_actual": [1.0] * 7,
-        }
-
+    ep = _ep
     eps = [ep("a", 0.1, False), ep("b", 0.3, False), ep("c", 5.0, True)]
     s = summary(eps)
-    assert s["all"]["ee_rmse"]["value"] == pytest.approx(aggregate(eps)["ee_rmse"])
+    assert s["all"]["ee_rmse"]["value"] == pytest.approx(aggregate(eps).ee_rmse)
     assert s["finished"]["episodes"] == 2
     assert s["finished"]["ee_rmse"]["value"] == pytest.approx(0.2)
     assert s["finished"]["ee_rmse"]["high"] <= 0.3  # the diverged episode is not in it
