@@ -132,6 +132,14 @@ def deploy_command(
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite existing results.")] = False,
     world: Annotated[str | None, typer.Option(help=WORLD_HELP)] = None,
+    sim_control: Annotated[
+        str | None,
+        typer.Option(
+            help="HOST:PORT of a `cadelac sim-server` control channel (loopback): read the "
+            "world's payload from it and change it at the reference's payload events "
+            "(pick-place); the robot's model is never told."
+        ),
+    ] = None,
 ) -> None:
     """Run the 1 kHz torque loop with the MPC feed-forward at 50 Hz; log it like an eval.
 
@@ -157,6 +165,7 @@ def deploy_command(
             "seed": seed,
             "feedforward": feedforward,
             "world": world,
+            "sim_control": sim_control,
         }
         over: dict[str, Any] = {k: v for k, v in flags.items() if v is not None}
         if dry_run:

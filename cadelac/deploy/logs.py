@@ -23,6 +23,7 @@ publishing a sample to the loop seeing its result.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,7 @@ from cadelac.deploy.loop import PHASES, TRACK, LoopResult
 from cadelac.io import EpisodeRecord
 from cadelac.robot.nominal import NominalModel
 from cadelac.robot.payload import Payload
+from cadelac.scenarios.episode import PayloadEvent
 
 
 def _stats(x: np.ndarray) -> dict[str, float]:
@@ -148,6 +150,15 @@ def loop_record(
     )
 
 
+def _mass_schedule(t: np.ndarray, initial: Payload, events: Sequence[PayloadEvent]) -> np.ndarray:
+    """The payload mass at each time ``t`` [kg]: ``initial``, then each event's from its time
+    on (the loop fires an event at the first cycle at or after its time)."""
+    mass = np.full(t.shape, initial.mass)
+    for e in sorted(events, key=lambda e: e.time):
+        mass[t >= e.time - 1e-9] = e.payload.mass
+    return mass
+
+
 def episode_record(
     result: LoopResult,
     nominal: NominalModel,
@@ -159,12 +170,18 @@ def episode_record(
     env_id: int = 0,
     traj_id: int = 0,
     seed: int = 0,
+    events: Sequence[PayloadEvent] = (),
 ) -> EpisodeRecord | None:
     """The tracking phase at the MPC rate, in the evaluation rollout's layout.
 
     Sample k is the MPC instant k of the tracking phase; ``tau`` is the mean total torque
     over its period, ``tau_pred`` what the policy predicted for it (reported with sample
     k + 1), ``tau_ff`` its answer to sample k (the held one if it skipped k).
+
+    ``events``: the payload changes the world went through (the loop fired them at their
+    time; a sim backend or a sim server applied them); ``payload_mass_t`` then follows them
+    (the mass from each event's time on) and ``event_times``/``event_masses`` list them, as
+    in an evaluation rollout. Without them the payload is ``payload`` throughout.
     """
     c, s = result.cycles, result.samples
     # A sample published in the cycle the loop stopped has no logged cycle: drop it.
@@ -204,7 +221,7 @@ def episode_record(
         "tau_ff": tau_ff,
         "ee_pos": nominal.ee_position_batch(q[:K]),
         "ee_ref": nominal.ee_position_batch(q_ref),
-        "payload_mass_t": np.full(K, payload.mass),
+        "payload_mass_t": _mass_schedule(t, payload, events),
         "t_total_ms": np.nan_to_num(s["total_ms"][idx[:K]]),
         "t_model_ms": np.nan_to_num(s["model_ms"][idx[:K]]),
         "t_latency_ms": np.nan_to_num(
@@ -232,8 +249,8 @@ def episode_record(
             "mode": mode,
             "policy": policy,
             "stop_reason": result.stop_reason,
-            "event_times": np.zeros(0),
-            "event_masses": np.zeros(0),
+            "event_times": np.asarray([e.time for e in events], dtype=float),
+            "event_masses": np.asarray([e.payload.mass for e in events], dtype=float),
             "fallbacks": int(np.sum(s["fallback"])),
         },
     )

@@ -42,6 +42,12 @@ from cadelac.deploy.robots import (
     parse_robot_url,
 )
 from cadelac.deploy.safety import SafetyLimits, StateGuard
+from cadelac.deploy.sim_channel import (
+    PayloadSender,
+    SimControl,
+    check_payload,
+    parse_control_address,
+)
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import DatasetAttrs, write_log
 from cadelac.io.atomic import write_text_atomic
@@ -106,6 +112,11 @@ class DeployConfig:
         options: policy options (checked against the ones the policy declares before it
             starts).
         factory: ``module:callable`` policy factory (overrides the registry).
+        sim_control: ``HOST:PORT`` of a ``cadelac sim-server``'s control channel (loopback
+            only, with a network backend on loopback): the world's payload is read from it
+            at the start (or set to ``payload`` when given) and changed through it at the
+            reference's payload events, which the loop fires during tracking. The robot's
+            model is never told (no ``setLoad``).
     """
 
     robot: str = "sim"
@@ -126,10 +137,18 @@ class DeployConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     options: dict[str, Any] = field(default_factory=dict)
     factory: str | None = None
+    sim_control: str | None = None
 
     def __post_init__(self) -> None:
         check_fields(self)
-        parse_robot_url(self.robot)
+        url = parse_robot_url(self.robot)
+        if self.sim_control is not None:
+            parse_control_address(self.sim_control)
+            if url.backend == "sim" or not is_loopback(url.host):
+                raise ConfigError(
+                    "sim_control needs a network backend on loopback (a simulator), got "
+                    f"--robot {self.robot}"
+                )
         if self.feedforward not in (None, "process", "thread", "inline"):
             raise ConfigError(
                 f"feedforward must be process, thread or inline, got {self.feedforward!r}"
@@ -525,20 +544,31 @@ def deploy(
         factory=config.factory,
         world=config.world,
     )
-    ff = make_feedforward(mode, pspec, spec.nq, policy)
-    q_start = ref.evaluate(np.zeros(1))[0][0]
-    say(f"starting {config.controller} ({mode} feed-forward)")
-    t0 = time.perf_counter()
-    ff.start(q_start)
-    say(f"policy ready in {time.perf_counter() - t0:.1f} s; connecting to {robot.describe()}")
-    setter = getattr(robot, "set_payload", None)
+    sender: PayloadSender | None = None
+    if config.sim_control:
+        sender, payload = _sim_payload_sender(config, payload)
+        say(f"sim-server {config.sim_control}: payload {payload.mass:g} kg at {list(payload.com)}")
     try:
-        with robot:
-            start = time.perf_counter()
-            result = run_loop(robot, ff, ref, nominal, config.loop, on_payload=setter)
-            wall = time.perf_counter() - start
+        ff = make_feedforward(mode, pspec, spec.nq, policy)
+        q_start = ref.evaluate(np.zeros(1))[0][0]
+        say(f"starting {config.controller} ({mode} feed-forward)")
+        t0 = time.perf_counter()
+        ff.start(q_start)
+        say(f"policy ready in {time.perf_counter() - t0:.1f} s; connecting to {robot.describe()}")
+        setter: Callable[[Payload], None] | None = (
+            sender if sender is not None else getattr(robot, "set_payload", None)
+        )
+        try:
+            with robot:
+                start = time.perf_counter()
+                result = run_loop(robot, ff, ref, nominal, config.loop, on_payload=setter)
+                wall = time.perf_counter() - start
+        finally:
+            ff.close()
     finally:
-        ff.close()
+        if sender is not None:
+            sender.close()
+            sender.control.close()
     write_errors: list[str] = []
     summary = _write(
         out_dir,
@@ -554,6 +584,8 @@ def deploy(
         wall,
         mode,
         write_errors,
+        events_applied=setter is not None,
+        sender=sender,
     )
     output = DeployOutput(out_dir, summary, result, write_errors=write_errors)
     if raise_on_error:
@@ -581,6 +613,9 @@ def _write(
     wall: float,
     ff_mode: str,
     errors: list[str],
+    *,
+    events_applied: bool = False,
+    sender: PayloadSender | None = None,
 ) -> dict[str, Any]:
     """The results summary; with ``out_dir`` also the logs, each written on its own so that
     a failure of one (appended to ``errors``) loses neither the others nor the stop reason.
@@ -608,6 +643,7 @@ def _write(
             env_id=ref.env_id,
             traj_id=ref.traj_id,
             seed=ref.seed,
+            events=ref.events if events_applied else (),
         ),
     )
     timing = attempt("loop timing", lambda: loop_timing(result)) or {}
@@ -628,6 +664,12 @@ def _write(
         "gains": {"kp": list(config.loop.kp), "kd": list(config.loop.kd)},
         "safety": dataclasses.asdict(config.loop.safety),
     }
+    if sender is not None:
+        deploy_info["sim_server"] = {
+            "control": config.sim_control,
+            "initial_payload": {"mass": payload.mass, "com": list(payload.com)},
+            "payload_changes": sender.record(),
+        }
     deadline = config.loop.mpc_dt * 1e3
     per_episode = (
         attempt("episode metrics", lambda: [episode_metrics(ep, not result.completed)])
@@ -696,6 +738,24 @@ def _write(
             ),
         )
     return summary
+
+
+def _sim_payload_sender(config: DeployConfig, payload: Payload) -> tuple[PayloadSender, Payload]:
+    """Connect to the sim server's control channel; set ``config.payload`` there when given,
+    else read the world's payload (which the logs then record).
+
+    Raises:
+        SimChannelError: no server there, or it refused the payload.
+    """
+    assert config.sim_control is not None
+    control = SimControl(*parse_control_address(config.sim_control))
+    try:
+        state = control.set_payload(payload) if config.payload is not None else control.get()
+        initial = check_payload(state["mass"], state["com"])
+    except BaseException:
+        control.close()
+        raise
+    return PayloadSender(control), initial
 
 
 def _json_default(v: Any) -> Any:
