@@ -1,4 +1,6 @@
 # Two entry points a fresh clone needs: `make demo` and `make test`.
+# The robot extra (franky-sim, pylibfranka, ...) is part of the setup: `make test` runs a
+# short deploy on franky-sim with a payload (tests/deploy/test_sim_server.py).
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -10,7 +12,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,robot]'
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -19,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/cadelac demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	CADELAC_REQUIRE_ROBOT=1 $(BIN)/python -m pytest -n 2 -q
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m ''
