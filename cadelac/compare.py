@@ -355,6 +355,55 @@ def _subset_means(
     )
 
 
+def _loop_table(ctrls: Mapping[str, Mapping[str, Any]]) -> Table | None:
+    """The 1 kHz loop's real-time figures of deploys (``deploy.timing``, from
+    :func:`cadelac.deploy.logs.loop_timing`); None unless every result is a deploy."""
+    timings = {c: r.get("deploy", {}).get("timing") for c, r in ctrls.items()}
+    if not timings or any(
+        not isinstance(t, Mapping) or "cycles" not in t for t in timings.values()
+    ):
+        return None
+
+    def num(t: Mapping[str, Any], *path: str) -> float:
+        v: Any = t
+        for p in path:
+            v = v.get(p, math.nan) if isinstance(v, Mapping) else math.nan
+        return float(v) if isinstance(v, int | float) else math.nan
+
+    return Table(
+        "deploy loop real-time",
+        [
+            "cycles",
+            "missed",
+            "late",
+            "jitter std [ms]",
+            "jitter p99 [ms]",
+            "ff age p50 [ms]",
+            "ff age p99 [ms]",
+            "ff age max [ms]",
+            "faded",
+        ],
+        {
+            c: [
+                num(t, "cycles"),
+                num(t, "missed_cycles"),
+                num(t, "late_cycles"),
+                num(t, "jitter_ms", "std"),
+                num(t, "jitter_ms", "p99_abs_dev"),
+                num(t, "feedforward_age_ms", "p50"),
+                num(t, "feedforward_age_ms", "p99"),
+                num(t, "feedforward_age_ms", "max"),
+                num(t, "faded_cycles"),
+            ]
+            for c, t in timings.items()
+            if t is not None
+        },
+        ranked=0,
+        note="missed: robot-clock steps over one period; late: wall periods over 1.5 ms; "
+        "jitter: |period - 1 ms|; ff age: the MPC feed-forward's age while tracking",
+    )
+
+
 def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
     """Per scenario: episodes and divergences, residual RMSE, position/velocity RMSE, timing
     and EE reduction tables, each tracking/residual figure on the common subset of episodes
@@ -422,6 +471,9 @@ def build_tables(results: list[dict[str, Any]]) -> dict[str, list[Table]]:
                 note="percentiles over all control steps of all episodes",
             )
         )
+        loop = _loop_table(ctrls)
+        if loop is not None:
+            tabs.append(loop)
         # The paper's rows beside ours: the simulation study for chirp, the (hardware)
         # pick-and-place experiment for pick-place.
         sources = {

@@ -687,7 +687,7 @@ def _write(
         "version": 1,
         "cadelac_version": __version__,
         "controller": config.controller,
-        "scenario": config.reference.split("/")[-1],
+        "scenario": _scenario_label(config, payload, sender is not None),
         "mode": mode,
         "robot": arm,
         "run_dir": config.run_dir,
@@ -738,6 +738,17 @@ def _write(
             ),
         )
     return summary
+
+
+def _scenario_label(config: DeployConfig, payload: Payload, from_sim_server: bool) -> str:
+    """The results' scenario: the reference's name, with ``-<m>kg`` when the payload was
+    chosen outside the scenario (``payload`` given, or read from a sim server) and is not
+    empty, so that one controller's deploys at several payloads are separate rows for
+    ``compare`` (``lemniscate-2.3kg``)."""
+    name = config.reference.split("/")[-1]
+    if payload.mass > 0.0 and (config.payload is not None or from_sim_server):
+        name += f"-{payload.mass:g}kg"
+    return name
 
 
 def _sim_payload_sender(config: DeployConfig, payload: Payload) -> tuple[PayloadSender, Payload]:
