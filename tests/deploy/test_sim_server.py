@@ -424,3 +424,76 @@ def test_no_backend_calls_set_load() -> None:
     call = re.compile(r"\.(setLoad|set_load)\s*\(")
     offenders = [str(p) for p in root.rglob("*.py") if call.search(p.read_text())]
     assert offenders == []
+
+
+# --------------------------------------------------------------------------- no franky-sim
+
+
+@pytest.mark.parametrize(
+    ("robot", "control", "needle"),
+    [
+        ("sim", "127.0.0.1:13370", "network backend on loopback"),
+        ("pylibfranka://172.16.0.2", "127.0.0.1:13370", "network backend on loopback"),
+        ("pylibfranka://127.0.0.1", "10.0.0.1:13370", "loopback"),
+        ("pylibfranka://127.0.0.1", "127.0.0.1", "HOST:PORT"),
+        ("pylibfranka://127.0.0.1", "127.0.0.1:0", "HOST:PORT"),
+    ],
+)
+def test_sim_control_is_checked_at_construction(robot: str, control: str, needle: str) -> None:
+    from cadelac.deploy import DeployConfig
+    from cadelac.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=needle):
+        DeployConfig(robot=robot, sim_control=control)
+
+
+def test_scenario_label_names_a_payload_chosen_outside_the_scenario() -> None:
+    from cadelac.deploy import DeployConfig
+    from cadelac.deploy.runner import _scenario_label
+    from cadelac.robot.payload import NO_PAYLOAD, Payload
+
+    lem = DeployConfig(robot="pylibfranka://127.0.0.1", reference="lemniscate")
+    assert _scenario_label(lem, Payload(2.3, (0, 0, 0.05)), True) == "lemniscate-2.3kg"
+    assert _scenario_label(lem, NO_PAYLOAD, True) == "lemniscate"
+    assert _scenario_label(lem, Payload(2.3, (0, 0, 0.05)), False) == "lemniscate"
+    given = DeployConfig(robot="sim", reference="pick-place", payload=(1.0, (0.0, 0.0, 0.1)))
+    assert _scenario_label(given, Payload(1.0, (0, 0, 0.1)), False) == "pick-place-1kg"
+
+
+def test_mass_schedule_follows_the_events() -> None:
+    from cadelac.deploy.logs import _mass_schedule
+    from cadelac.robot.payload import NO_PAYLOAD, Payload
+    from cadelac.scenarios.episode import PayloadEvent
+
+    t = np.arange(0.0, 30.0, 0.02)
+    events = (
+        PayloadEvent(18.0, Payload(2.0, (0, 0, 0.15))),
+        PayloadEvent(5.0, Payload(3.0, (0, 0, 0.15))),  # out of order on purpose
+        PayloadEvent(11.5, NO_PAYLOAD),
+        PayloadEvent(24.5, NO_PAYLOAD),
+    )
+    m = _mass_schedule(t, Payload(0.5), events)
+    want = np.select([t < 5.0, t < 11.5, t < 18.0, t < 24.5], [0.5, 3.0, 0.0, 2.0], 0.0)
+    np.testing.assert_array_equal(m, want)
+    np.testing.assert_array_equal(_mass_schedule(t, Payload(0.5), ()), np.full(t.size, 0.5))
+
+
+def test_payload_sender_never_blocks_and_records_errors() -> None:
+    """The loop's callback only queues; a failing channel is recorded, not raised."""
+    from cadelac.deploy.sim_channel import PayloadSender, SimChannelError
+    from cadelac.robot.payload import Payload
+
+    class SlowBrokenControl:
+        def set_payload(self, payload: Payload) -> dict:
+            time.sleep(0.2)
+            raise SimChannelError("gone")
+
+    sender = PayloadSender(SlowBrokenControl())  # type: ignore[arg-type]
+    t0 = time.perf_counter()
+    sender(Payload(3.0, (0.0, 0.0, 0.15)))
+    sender(Payload(0.0))
+    assert time.perf_counter() - t0 < 0.05
+    sender.close()
+    rec = sender.record()
+    assert [r["mass"] for r in rec] == [3.0, 0.0]
+    assert all(r["error"] == "gone" for r in rec)
