@@ -178,7 +178,8 @@ def _check_gravity_step(before: dict, after: dict, key: str, mass: float, com: l
         - nominal.gravity(qb)
     )
     tol = 2 * FRICTION_LOSS + 0.05 * np.abs(expected) + 0.1
-    msg = f"measured {np.round(measured, 2)}, expected {np.round(expected, 2)}, tol {tol}"
+    fmt = lambda a: np.array2string(np.round(a, 2), suppress_small=True)  # noqa: E731
+    msg = f"measured {fmt(measured)}, expected {fmt(expected)}, tol {fmt(tol)} [N·m]"
     print(f"{key}: {msg}")  # shown with -rP
     assert np.all(np.abs(measured - expected) <= tol), msg
     # The signal is far above the tolerance where the load acts (joints 2 and 4): a server
