@@ -11,18 +11,18 @@ from cadelac_cli.common import cli_errors, console
 
 def sim_server_command(
     payload_mass: Annotated[
-        float, typer.Option(help="Payload at start [kg], in [0, 10] (0: the bare hand).")
+        float, typer.Option(help="Payload at start (kg), in [0, 10] (0: the bare hand).")
     ] = 0.0,
     payload_com: Annotated[
         tuple[float, float, float],
         typer.Option(
-            help="Payload centre X Y Z [m] in the hand frame (fr3_hand), within 0.5 m of it."
+            help="Payload centre X Y Z (m) in the hand frame (fr3_hand), within 0.5 m of it."
         ),
     ] = (0.0, 0.0, 0.0),
     payload_radius: Annotated[
         float,
         typer.Option(
-            help="Radius [m] of the solid sphere that gives the payload's inertia "
+            help="Radius (m) of the solid sphere that gives the payload's inertia "
             "(2/5 m r²), in (0, 0.2]."
         ),
     ] = 0.04,
