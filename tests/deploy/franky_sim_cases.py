@@ -113,6 +113,11 @@ def _loaded(backend: str, host: str, out: Path, control: str, nominal: bool = Fa
     for name, (a, b) in WINDOWS.items():
         m = track & (c["t"] >= a) & (c["t"] <= b)
         win[name] = {"q": c["q"][m].mean(axis=0).tolist(), "tau": tau[m].mean(axis=0).tolist()}
+    # When the world changed, seen in the physics: the first cycle after 4.9 s whose joint-2
+    # torque has moved a quarter of the way from the before- to the after-level.
+    b2, a2 = win["before"]["tau"][1], win["after"]["tau"][1]
+    moved = track & (c["t"] >= 4.9) & (np.abs(tau[:, 1] - b2) > 0.25 * abs(a2 - b2))
+    onset = float(c["t"][np.flatnonzero(moved)[0]]) if moved.any() else None
     import h5py
 
     with h5py.File(out / "episodes.h5", "r") as f:
@@ -122,6 +127,7 @@ def _loaded(backend: str, host: str, out: Path, control: str, nominal: bool = Fa
         "stop_reason": s["deploy"]["stop_reason"],
         "sim_server": s["deploy"].get("sim_server"),
         "windows": win,
+        "onset_t": onset,
         "t": t_log.tolist(),
         "payload_mass_t": mass_log.tolist(),
         "position_rmse": s["episodes"][0]["position_rmse"],

@@ -395,6 +395,11 @@ def test_loaded_deploy(server: _Server, tmp_path: Path) -> None:
     np.testing.assert_array_equal(mass, np.where(t >= 5.0 - 1e-9, 3.0, 0.0))
     w = r["windows"]
     _check_gravity_step(w["before"], w["after"], "tau", 3.0, [0.0, 0.0, 0.15])
+    # Synchronisation: the world changed at the loop's event time, not merely a message was
+    # sent. The joint-2 torque moves within 0.15 s after 5.0 s (the channel's latency under
+    # load, tens of ms, plus the stiff PD's response to the sudden load).
+    print(f"onset {r['onset_t']} s")
+    assert r["onset_t"] is not None and 5.0 <= r["onset_t"] < 5.15, r["onset_t"]
 
 
 @pytest.mark.hardware
