@@ -503,3 +503,22 @@ def test_payload_sender_never_blocks_and_records_errors() -> None:
     rec = sender.record()
     assert [r["mass"] for r in rec] == [3.0, 0.0]
     assert all(r["error"] == "gone" for r in rec)
+
+
+def test_deploy_without_a_sim_server_exits_2(tmp_path: Path) -> None:
+    """``--sim-control`` with nothing listening: one line, exit 2, before anything starts."""
+    from typer.testing import CliRunner
+
+    from cadelac_cli.main import app
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again below: nothing listens there
+    out = tmp_path / "out"
+    args = ["deploy", "--robot", "pylibfranka://127.0.0.1", "--controller", "nominal"]
+    args += ["--sim-control", f"127.0.0.1:{port}", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    err = result.stderr.strip().splitlines()
+    assert len(err) == 1 and "no sim-server control channel" in err[0], result.stderr
+    assert not out.exists()
