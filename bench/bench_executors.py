@@ -44,6 +44,7 @@ from cadelac.benchmark import episode_count, expand, load_spec
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.runner import CHUNK
 from cadelac.executors import make_executor
+from cadelac.results import EvalResults
 from cadelac.scenarios import ScenarioConfig
 from cadelac.sim.world import SimConfig
 
@@ -65,7 +66,7 @@ def time_noops(executor: Any, n: int, shared: Any) -> float:
     return wall / n
 
 
-def run_eval(cfg: EvalConfig, executor: Any, out: Path) -> tuple[float, dict[str, Any]]:
+def run_eval(cfg: EvalConfig, executor: Any, out: Path) -> tuple[float, EvalResults]:
     shutil.rmtree(out, ignore_errors=True)
     start = time.perf_counter()
     res = evaluate(cfg, out, executor=executor)
@@ -110,7 +111,7 @@ def main() -> None:
         run_eval(warm, make_executor("inline"), tmp / "warm")
 
         times: dict[str, list[float]] = {"process": [], "ray": [], "ray_start": []}
-        results: dict[str, dict[str, Any]] = {}
+        results: dict[str, EvalResults] = {}
         ray_ex = make_executor("ray", workers=args.workers)
         t0 = time.perf_counter()
         ray_ex.start()
@@ -127,8 +128,8 @@ def main() -> None:
                     results[name] = res
                     console.print(f"round {r + 1}: {name:8s} {n} episodes in {wall:7.1f} s")
             same = (
-                results["process"]["aggregate"] == results["ray"]["aggregate"]
-                and results["process"]["episodes"] == results["ray"]["episodes"]
+                results["process"].aggregate == results["ray"].aggregate
+                and results["process"].episodes == results["ray"].episodes
             )
             shared = {"payload": b"\0" * 500_000}  # about a chirp study's episodes
             with make_executor("process", workers=args.workers) as pex:

@@ -27,6 +27,8 @@ from cadelac.sim.world import SimConfig
 
 CELL_FORMAT = "cadelac-benchmark-cell"
 CELL_VERSION = 1
+MAX_LABEL = 64
+"""The longest row name a results file holds."""
 
 
 @dataclass(frozen=True)
@@ -34,8 +36,8 @@ class Cell:
     """One evaluation of the benchmark.
 
     Attributes:
-        label: its row in the report: the controller's label, ``@setting`` when the spec
-            has several MPC settings, ``~run`` when it has several runs.
+        label: its row in the report: the controller's label, ``+setting`` when the spec
+            has several MPC settings, ``.run`` when it has several runs.
         setting: the MPC setting's name (``None`` for a controller without an MPC).
         run: the trained run's name (``None`` for a controller that uses none).
         key: the hash that names its directory (module doc).
@@ -116,10 +118,16 @@ def expand(spec: BenchmarkSpec, runs: dict[str, str] | None = None) -> list[Cell
                 for run in run_names:
                     for seed in spec.seeds:
                         label = ctrl.label
+                        # Characters a results file allows in a row name (results.schema).
                         if several_settings and setting is not None:
-                            label += f"@{setting}"
+                            label += f"+{setting}"
                         if several_runs and run is not None:
-                            label += f"~{run}"
+                            label += f".{run}"
+                        if len(label) > MAX_LABEL:
+                            raise ConfigError(
+                                f"cell label {label!r} is longer than {MAX_LABEL} characters "
+                                "(shorten the controller label, setting or run name)"
+                            )
                         run_dir = run_paths[run] if run is not None else None
                         where = f"cell {label} on {scenario.name} (seed {seed})"
                         try:

@@ -82,7 +82,7 @@ def test_cells_cover_every_combination_with_distinct_keys_and_labels() -> None:
         "nom-abs@default",
         "nom-abs@abs",
     }
-    abs_cell = next(c for c in cells if c.label == "nominal@abs")
+    abs_cell = next(c for c in cells if c.label == "nominal+abs")
     assert abs_cell.config.options == {"mpc": {"torque_cost": "absolute"}}
     assert {c.config.mode for c in cells if c.scenario.name == "pick-place"} == {"robot"}
     # The key follows the config: the same spec gives the same keys, a changed knob others.
