@@ -77,10 +77,10 @@ def test_cells_cover_every_combination_with_distinct_keys_and_labels() -> None:
     assert len({c.key for c in cells}) == len(cells)
     assert {c.label for c in cells} == {
         "lqr",
-        "nominal@default",
-        "nominal@abs",
-        "nom-abs@default",
-        "nom-abs@abs",
+        "nominal+default",
+        "nominal+abs",
+        "nom-abs+default",
+        "nom-abs+abs",
     }
     abs_cell = next(c for c in cells if c.label == "nominal+abs")
     assert abs_cell.config.options == {"mpc": {"torque_cost": "absolute"}}
