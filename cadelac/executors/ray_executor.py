@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import re
 import socket
-from collections.abc import Sequence
+import sys
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar
 
 from cadelac.errors import CadelacError, ConfigError
@@ -79,6 +81,22 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
             "`ray start --head` on its head node, or leave out --ray-address for a local "
             "Ray instance"
         ) from None
+
+
+@contextlib.contextmanager
+def _stderr_discarded() -> Iterator[None]:
+    """File descriptor 2 to /dev/null within the block: Ray's C++ core logs every failed
+    attempt to reach a cluster there (a screenful for a wrong address, whatever the log
+    level), and a failure is reported as one line by the caller instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _import_ray() -> Any:
@@ -161,7 +179,8 @@ class RayExecutor(Executor):
             else:
                 kwargs["address"] = self.address
             try:
-                ray.init(**kwargs)
+                with _stderr_discarded():
+                    ray.init(**kwargs)
             except (ConnectionError, RuntimeError, ValueError, TimeoutError, OSError) as e:
                 where = self.address or "a local Ray instance"
                 raise ConfigError(f"cannot start Ray on {where}: {_one_line(e)}") from None
