@@ -1,7 +1,9 @@
 """``compare``: the paper's tables and figures from any set of evaluation outputs.
 
 Reads ``eval_results.json`` (and ``episodes.h5`` for the figures) of each directory, groups
-them by scenario, and writes ``report.md``, ``*.csv`` tables and PNG figures.
+them by scenario, and writes ``report.md``, ``*.csv`` tables, PNG figures
+(:mod:`cadelac.report.figures`) and ``report.html``, one self-contained page with the
+tables, figures and rollout videos (:mod:`cadelac.report.html`, :mod:`cadelac.report.videos`).
 
 Controllers are compared on the same episodes only: per scenario, the *common subset* of
 episodes that every compared controller ran without diverging
@@ -40,6 +42,9 @@ import numpy as np
 
 from cadelac.errors import CadelacError
 from cadelac.io.atomic import commit
+from cadelac.report.figures import FigureFile, make_figures
+from cadelac.report.html import HtmlTable, Media, Section, write_html
+from cadelac.report.videos import VideoFile, VideoPlan, report_videos
 from cadelac.results import RESULTS_FILE, RESULTS_FORMAT
 from cadelac.results.statistics import (
     DEFAULT_LEVEL,
@@ -51,6 +56,9 @@ from cadelac.results.statistics import (
     select,
 )
 
+LOSS_CURVE_FILE = "loss_curve.png"
+"""The training curve a run directory holds (:mod:`cadelac.training.loop` draws it)."""
+HTML_FILE = "report.html"
 RESULTS_VERSION = 1
 """Newest ``version`` of ``eval_results.json`` this code reads."""
 LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")
@@ -484,7 +492,12 @@ def _cell(t: Table, c: str, j: int) -> str:
     return _fmt(v)
 
 
-def write_markdown(tables: dict[str, list[Table]], path: Path, figures: list[str]) -> None:
+def write_markdown(
+    tables: dict[str, list[Table]],
+    path: Path,
+    figures: list[str],
+    videos: Sequence[str] = (),
+) -> None:
     lines = ["# CaDeLaC comparison", ""]
     for scn, tabs in tables.items():
         lines += [f"## {scn}", ""]
@@ -509,6 +522,12 @@ def write_markdown(tables: dict[str, list[Table]], path: Path, figures: list[str
             lines.append("")
     if figures:
         lines += ["## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    if videos:
+        lines += ["", "## Videos", ""] + [f"- [{Path(v).stem}]({v})" for v in videos]
+    lines += [
+        "",
+        f"The same with the figures and videos inside one page: [{HTML_FILE}]({HTML_FILE})",
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -541,83 +560,78 @@ def write_csv(tables: dict[str, list[Table]], out_dir: Path) -> list[Path]:
     return paths
 
 
-def make_figures(results: list[dict[str, Any]], out_dir: Path) -> list[Path]:
-    """EE paths, joint tracking, residual torque over time (payload markers), RMSE bars."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cadelac.io import open_dataset
-
-    figs: list[Path] = []
-    by_scn: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for r in results:
-        by_scn[f"{r['scenario']}_{r['mode']}"].append(r)
-    for scn, rs in sorted(by_scn.items()):
-        rs = sorted(rs, key=lambda r: r["controller"])
-        first: dict[str, Any] = {}
-        for r in rs:
-            log = Path(r["_dir"]) / "episodes.h5"
-            if log.is_file():
-                with open_dataset(log) as ds:
-                    names = ds.episode_names
-                    # The heaviest episode shows the payload's effect best.
-                    eps = [ds.episode(n) for n in names]
-                    first[r["controller"]] = max(eps, key=lambda e: e.payload_mass)
-        if first:
-            fig, ax = plt.subplots(figsize=(6, 5))
-            ref = next(iter(first.values())).extra_arrays["ee_ref"]
-            ax.plot(ref[:, 1], ref[:, 2], "k--", lw=1.5, label="reference")
-            for c, ep in first.items():
-                p = ep.extra_arrays["ee_pos"]
-                ax.plot(p[:, 1], p[:, 2], lw=1, label=c)
-            ax.set_xlabel("y [m]")
-            ax.set_ylabel("z [m]")
-            ax.set_title(f"end-effector path, {scn} (payload {ep.payload_mass:.1f} kg)")
-            ax.axis("equal")
-            ax.legend()
-            figs.append(out_dir / f"{scn}_ee_path.png")
-            fig.savefig(figs[-1], dpi=110, bbox_inches="tight")
-            plt.close(fig)
-
-            fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-            for c, ep in first.items():
-                axes[0].plot(ep.t, ep.q[:, 3] - ep.q_ref[:, 3], lw=1, label=c)
-                axes[1].plot(ep.t, ep.extra_arrays["tau_pred"][:, 3], lw=1, label=f"{c} predicted")
-            ep0 = next(iter(first.values()))
-            axes[1].plot(ep0.t, ep0.tau_res[:, 3], "k", lw=1.2, label="actual (nominal MPC run)")
-            ev = np.asarray(ep0.extra_attrs.get("event_times", np.zeros(0)))
-            for a in axes:
-                for te in np.atleast_1d(ev):
-                    a.axvline(float(te), color="grey", ls=":")
-            axes[0].set_ylabel("q4 error [rad]")
-            axes[1].set_ylabel("q4 residual torque [N·m]")
-            axes[1].set_xlabel("t [s]")
-            axes[0].legend(fontsize=7)
-            axes[1].legend(fontsize=7)
-            figs.append(out_dir / f"{scn}_joint4_over_time.png")
-            fig.savefig(figs[-1], dpi=110, bbox_inches="tight")
-            plt.close(fig)
-
-        fig, ax = plt.subplots(figsize=(8, 4))
-        nj = len(rs[0]["aggregate"]["position_rmse"])
-        width = 0.8 / len(rs)
-        for i, r in enumerate(rs):
-            ax.bar(
-                np.arange(nj) + i * width,
-                r["aggregate"]["position_rmse"],
-                width,
-                label=r["controller"],
+def html_tables(tabs: Sequence[Table]) -> list[HtmlTable]:
+    """The tables of a scenario as the HTML page shows them (cells as in Markdown)."""
+    out = []
+    for t in tabs:
+        best = t.best()
+        unit = f" [{t.unit}]" if t.unit else ""
+        out.append(
+            HtmlTable(
+                title=t.title + unit,
+                columns=list(t.columns),
+                rows=[
+                    (
+                        c,
+                        [_cell(t, c, j) for j in range(len(t.columns))],
+                        [best[j] == c for j in range(len(t.columns))],
+                    )
+                    for c in sorted(t.rows)
+                ],
+                note=t.note,
+                paper_rows=[(c, [_fmt(v) for v in vals]) for c, vals in t.paper_rows.items()],
             )
-        ax.set_xticks(np.arange(nj) + 0.4 - width / 2, [f"q{j + 1}" for j in range(nj)])
-        ax.set_ylabel("position RMSE [rad]")
-        ax.set_title(f"per-joint position RMSE, {scn}")
-        ax.legend()
-        figs.append(out_dir / f"{scn}_rmse_bars.png")
-        fig.savefig(figs[-1], dpi=110, bbox_inches="tight")
-        plt.close(fig)
-    return figs
+        )
+    return out
+
+
+def write_report_html(
+    tables: Mapping[str, list[Table]],
+    figures: Sequence[FigureFile],
+    videos: Sequence[VideoFile],
+    training: Sequence[Path],
+    path: Path,
+) -> None:
+    """``report.html``: per scenario its videos, tables and figures, then the training
+    curves of the runs the controllers came from (:mod:`cadelac.report.html`)."""
+    sections = {scn: Section(scn, tables=html_tables(tabs)) for scn, tabs in tables.items()}
+    for f in figures:
+        sections.setdefault(f.scenario, Section(f.scenario)).figures.append(
+            Media(f.path, f.caption)
+        )
+    for v in videos:
+        sections.setdefault(v.scenario, Section(v.scenario)).videos.append(Media(v.path, v.caption))
+    ordered = [sections[k] for k in sorted(sections)]
+    if training:
+        ordered.append(
+            Section(
+                "training",
+                figures=[
+                    Media(p, f"Loss per epoch of {p.parent}: the fit, each prior and validation.")
+                    for p in training
+                ],
+            )
+        )
+    write_html(
+        path,
+        "CaDeLaC comparison",
+        ordered,
+        intro=f"Tables: {_INTERVAL_NOTE}; bold: an interval wholly below the next best's.",
+    )
+
+
+def training_curves(results: Sequence[Mapping[str, Any]]) -> list[Path]:
+    """The ``loss_curve.png`` of every trained run the results name (each once)."""
+    seen: list[Path] = []
+    for r in results:
+        if not r.get("run_dir"):
+            continue
+        run = Path(r["run_dir"])
+        run = run if run.is_dir() else run.parent
+        png = run / LOSS_CURVE_FILE
+        if png.is_file() and png not in seen:
+            seen.append(png)
+    return seen
 
 
 @contextlib.contextmanager
@@ -632,9 +646,16 @@ def _write_errors(out_dir: Path) -> Iterator[None]:
 
 
 def compare(
-    dirs: list[Path], out_dir: Path, *, figures: bool = True
+    dirs: list[Path],
+    out_dir: Path,
+    *,
+    figures: bool = True,
+    videos: VideoPlan | None = None,
 ) -> tuple[dict[str, list[Table]], Path]:
-    """Check every input, then write ``report.md``, the CSVs and (``figures``) the PNGs.
+    """Check every input, then write ``report.md``, ``report.html``, the CSVs and
+    (``figures``) the PNGs; ``videos`` says which rollout videos the page embeds (default:
+    those ``cadelac eval --video`` left in the evaluation directories) and which
+    side-by-side ones to render (:mod:`cadelac.report.videos`).
 
     The outputs are rendered into a staging directory inside ``out_dir`` and renamed into
     place once all exist; on any error the staging directory is removed (and ``out_dir``
@@ -646,16 +667,25 @@ def compare(
     """
     results = load_results(dirs)
     tables = build_tables(results)
-    if figures:
+    plan = videos or VideoPlan()
+    if figures or plan.side_by_side:
         _check_logs(results)
+    plan.check(results)
     created = not out_dir.exists()
     with _write_errors(out_dir):
         out_dir.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=".compare-", dir=out_dir))
         try:
             figs = make_figures(results, stage) if figures else []
+            clips = report_videos(results, stage, plan)
             write_csv(tables, stage)
-            write_markdown(tables, stage / "report.md", [str(f) for f in figs])
+            write_markdown(
+                tables,
+                stage / "report.md",
+                [str(f.path) for f in figs],
+                [v.path.name for v in clips if v.path.parent == stage],
+            )
+            write_report_html(tables, figs, clips, training_curves(results), stage / HTML_FILE)
             # Published only once every output rendered; each rename is durable.
             for p in sorted(stage.iterdir()):
                 commit(p, out_dir / p.name)

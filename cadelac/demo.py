@@ -7,13 +7,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cadelac.collect import CollectConfig, collect
-from cadelac.compare import compare
+from cadelac.compare import HTML_FILE, compare
+from cadelac.errors import CadelacError
 from cadelac.evaluate import EvalConfig, evaluate
+from cadelac.report.gl import probe_backend
+from cadelac.report.videos import VideoPlan
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.train import train_from_cli
 
 DEMO_CONTROLLERS = ("nominal", "ekf-paper", "ekf", "rls", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
+DEMO_VIDEO = (("nominal", "cadelac"), ("pick-place",))
+"""The demo's one video: nominal vs CaDeLaC side by side on the pick-and-place episode,
+where the payload changes four times (one video keeps ``make demo`` short)."""
 
 
 @dataclass
@@ -22,7 +28,9 @@ class DemoReport:
     dataset: Path
     run_dir: Path
     eval_dirs: list[Path] = field(default_factory=list)
-    report: Path | None = None
+    report: Path | None = None  # report.md
+    page: Path | None = None  # report.html, what to open
+    video_skipped: str | None = None  # why the demo has no video
 
 
 def run_demo(
@@ -38,8 +46,9 @@ def run_demo(
     log: Callable[[str], None] = print,
 ) -> DemoReport:
     """Collect into ``out/dataset.h5`` (reused unless ``force``), train ``preset`` into
-    ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
-    into ``out/eval/`` and compare them into ``out/report/``."""
+        ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
+        into ``out/eval/`` and compare them into ``out/report/`` (its page, ``report.html``, with
+    the side-by-side video of :data:`DEMO_VIDEO` when offscreen OpenGL works)."""
     out.mkdir(parents=True, exist_ok=True)
     dataset = out / "dataset.h5"
     rep = DemoReport(out=out, dataset=dataset, run_dir=out / "run")
@@ -75,5 +84,14 @@ def run_demo(
             )
             rep.eval_dirs.append(d)
     log("[4/4] compare")
-    _, rep.report = compare(rep.eval_dirs, out / "report")
+    plan = VideoPlan()
+    try:
+        probe_backend()
+        plan = VideoPlan(side_by_side=DEMO_VIDEO[0], scenarios=DEMO_VIDEO[1])
+    except CadelacError as exc:
+        # Without offscreen OpenGL the report is still worth having: say why it has no video.
+        rep.video_skipped = str(exc)
+        log(f"      no video: {exc}")
+    _, rep.report = compare(rep.eval_dirs, out / "report", videos=plan)
+    rep.page = rep.report.parent / HTML_FILE
     return rep

@@ -24,6 +24,7 @@ def demo_command(
         check_workers(workers)
         rep = run_demo(check_output_dir(out), workers=workers, force=force, log=console.print)
         console.print(f"report: [bold]{rep.report}[/]", soft_wrap=True)
+        console.print(f"open in a browser: [bold]{rep.page}[/]", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

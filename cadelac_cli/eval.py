@@ -16,6 +16,9 @@ from cadelac.errors import ConfigError
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.io.paths import check_output_dir
+from cadelac.report.gl import probe_backend
+from cadelac.report.render import RenderSettings
+from cadelac.report.videos import render_episodes
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.sim.world import SimConfig
 from cadelac_cli.common import (
@@ -132,6 +135,12 @@ def eval_command(
         ),
     ] = None,
     world: Annotated[str, typer.Option(help=WORLD_HELP)] = "realistic",
+    video: Annotated[
+        int,
+        typer.Option(
+            help="Also render the first N episodes into OUT/videos/ (MP4; 0: none).", min=0
+        ),
+    ] = 0,
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
@@ -156,6 +165,8 @@ def eval_command(
         check_eval_seed(cfg)
         out_dir = check_output_dir(out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}")
         check_workers(workers)
+        if video:
+            probe_backend()  # before the evaluation runs, not after
         progress = Progress(
             TextColumn(f"[bold]eval {controller}/{scenario}"),
             BarColumn(),
@@ -178,6 +189,13 @@ def eval_command(
         console.print(results_table(result.results))
         console.print(timing_table(result.results))
         console.print(f"results in [bold]{out_dir}[/]", soft_wrap=True)
+        if video:
+            render_episodes(
+                out_dir,
+                video,
+                RenderSettings(),
+                on_video=lambda v: console.print(f"video: [bold]{v.path}[/]", soft_wrap=True),
+            )
 
 
 def register(app: typer.Typer) -> None:

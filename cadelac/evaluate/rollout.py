@@ -99,6 +99,7 @@ def rollout(
     ee_pos = np.zeros((T, 3))
     mass = np.zeros(T)
     swing = np.zeros((T, 2))
+    z_log: list[np.ndarray | None] = [None] * T
     total_ms = np.zeros(T)
     model_ms = np.zeros(T)
     fallbacks = 0
@@ -129,6 +130,7 @@ def rollout(
             qdd_ref[k : k + N + 1],
             tau_prev,
         )
+        z_log[k] = policy.context()
         u = np.clip(np.nan_to_num(step.tau), -tau_max, tau_max)
         tau_ff[k] = u
         total_ms[k], model_ms[k] = step.total_ms, step.model_ms
@@ -174,9 +176,14 @@ def rollout(
     }
     if episode.pendulum is not None:
         extra["pendulum_angle"] = swing[sl]
+    z_rows = z_log[sl]
+    if z_rows and all(z is not None for z in z_rows):
+        # The context the policy decided sample k with (the one tau_pred[k] used).
+        extra["z"] = np.stack([np.asarray(z, dtype=float) for z in z_rows])
     rigid = rigid_equivalent(episode.payload, episode.pendulum)
     ev_t = np.array([e.time for e in episode.events], dtype=float)
     ev_m = np.array([e.payload.mass for e in episode.events], dtype=float)
+    ev_c = np.array([e.payload.com_array for e in episode.events], dtype=float).reshape(-1, 3)
     record = measured_record(
         nominal,
         env_id=episode.env_id,
@@ -200,6 +207,7 @@ def rollout(
             "policy": policy.name,
             "event_times": ev_t if ev_t.size else np.zeros(0),
             "event_masses": ev_m if ev_m.size else np.zeros(0),
+            "event_coms": ev_c,
             "fallbacks": fallbacks,
         },
     )

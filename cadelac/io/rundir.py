@@ -500,6 +500,10 @@ class RunDir:
                 fh.truncate(size)
             raise write_error(self.metrics_path, e) from None
 
+    def metrics_header(self) -> list[str] | None:
+        """The columns of ``metrics.csv`` (None before its first row)."""
+        return self._metrics_header()
+
     def _metrics_header(self) -> list[str] | None:
         if not self.metrics_path.is_file() or self.metrics_path.stat().st_size == 0:
             return None

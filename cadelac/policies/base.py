@@ -112,6 +112,11 @@ class Policy(ABC):
         last :meth:`act` (zero: the nominal model)."""
         return np.zeros(np.asarray(q).shape[-1])
 
+    def context(self) -> np.ndarray | None:
+        """The latent context its last :meth:`act` used, (nz,), or None for a policy
+        without one (only the learned model has a context; evaluation logs it as ``z``)."""
+        return None
+
     def set_true_payload(self, payload: Payload) -> None:  # noqa: B027  (a default hook)
         """The payload actually attached (only the oracle may use it)."""
 

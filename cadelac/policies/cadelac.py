@@ -116,6 +116,9 @@ class CaDeLaCPolicy(MPCPolicy):
             return self._warmup.step(q, qd, q_ref, qd_ref, qdd_ref=qdd_ref)
         return self.controller.step(q, qd, q_ref, qd_ref, z=self._z, qdd_ref=qdd_ref)
 
+    def context(self) -> np.ndarray | None:
+        return self._z.copy()
+
     def predicted_residual(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         if not self._warm:
             return np.zeros(self.nominal.nq)  # the nominal MPC was in charge

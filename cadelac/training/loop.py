@@ -50,7 +50,7 @@ from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
 from cadelac.training.data import TrainingData, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
-from cadelac.training.objective import Objective, should_compile
+from cadelac.training.objective import LOSS_TERMS, Objective, should_compile
 
 RESULTS_FILE = "train_results.json"
 LOSS_CURVE_FILE = "loss_curve.png"
@@ -73,6 +73,10 @@ class EpochStats:
     samples_per_s: float
     seconds: float
     best: bool
+    # The mean weighted loss terms over the epoch's batches, LOSS_TERMS order (their sum is
+    # train_loss up to round-off; a resumed epoch's mean covers the batches since the resume
+    # when the checkpoint predates the terms).
+    train_terms: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -189,6 +193,7 @@ def _state(
     partial: tuple[float, int],
     config: TrainConfig,
     metrics_row: dict[str, Any] | None,
+    partial_terms: tuple[list[float], int] | None = None,
 ) -> dict[str, Any]:
     return {
         MODEL_KEY: model.to_payload(),
@@ -199,6 +204,9 @@ def _state(
         "best_epoch": best[1],
         "partial_loss_sum": partial[0],
         "partial_batches": partial[1],
+        # The loss terms' sums over the same batches (LOSS_TERMS order) and their count.
+        "partial_terms": list(partial_terms[0]) if partial_terms else [0.0] * len(LOSS_TERMS),
+        "partial_term_batches": partial_terms[1] if partial_terms else 0,
         "train_config": config.to_dict(),
         # The metrics.csv row of epoch `epoch`, restored on resume if a kill took it.
         "metrics_row": metrics_row,
@@ -319,6 +327,7 @@ def _train(
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
     partial = (0.0, 0)
+    partial_terms: tuple[list[float], int] = ([0.0] * len(LOSS_TERMS), 0)
     last_row: dict[str, Any] | None = None
     if state is not None:
         model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
@@ -326,6 +335,11 @@ def _train(
         start_epoch, start_batch = int(state["epoch"]), int(state["batch"])
         best = (float(state["best_val_loss"]), int(state["best_epoch"]))
         partial = (float(state["partial_loss_sum"]), int(state["partial_batches"]))
+        if "partial_terms" in state:  # checkpoints from before the per-term losses lack it
+            partial_terms = (
+                [float(x) for x in state["partial_terms"]],
+                int(state["partial_term_batches"]),
+            )
         last_row = state.get("metrics_row")
 
     augment = NoiseAugmenter(config.noise, device, torch.float32)
@@ -347,6 +361,11 @@ def _train(
             noise_gen.manual_seed(stream_seed(config.seed, epoch, -2))
             measured = augment.noisy_features(train_set.features, noise_gen)
             loss_sum, done = partial if epoch == start_epoch else (0.0, 0)
+            term_sums, term_done = (
+                (list(partial_terms[0]), partial_terms[1])
+                if epoch == start_epoch
+                else ([0.0] * len(LOSS_TERMS), 0)
+            )
             first = start_batch if epoch == start_epoch else 0
             samples = 0
             for b in range(first, n_batches):
@@ -355,7 +374,7 @@ def _train(
                 opt.zero_grad(set_to_none=True)
                 z = model.encode(batch.history)
                 rows = rows_all[b * B : (b + 1) * B]
-                loss = loss_fn(
+                terms = loss_fn.terms(
                     model.delan,
                     batch.q,
                     batch.qd,
@@ -369,6 +388,7 @@ def _train(
                     None if self_motion is None else self_motion[1].index_select(0, rows),
                     config.self_motion_penalty,
                 )
+                loss = terms.sum()
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     raise TrainingDivergedError(
@@ -379,6 +399,8 @@ def _train(
                 loss.backward()
                 opt.step()
                 loss_sum, done = loss_sum + value, done + 1
+                term_sums = [a + float(b) for a, b in zip(term_sums, terms.detach(), strict=True)]
+                term_done += 1
                 samples += batch.q.shape[0]
                 rate = samples / max(time.perf_counter() - t0, 1e-9)
                 if callbacks:
@@ -389,7 +411,15 @@ def _train(
                         break
                     rd.save_checkpoint(
                         _state(
-                            model, opt, epoch, next_batch, best, (loss_sum, done), config, last_row
+                            model,
+                            opt,
+                            epoch,
+                            next_batch,
+                            best,
+                            (loss_sum, done),
+                            config,
+                            last_row,
+                            (term_sums, term_done),
                         ),
                         epoch,
                         best=False,
@@ -413,10 +443,11 @@ def _train(
                 rates[-1],
                 time.perf_counter() - t0,
                 is_best,
+                tuple(x / max(term_done, 1) for x in term_sums),
             )
             # The row travels inside the checkpoint: a kill between the two writes below
             # loses no row (the resume appends it, RunDir.reconcile_metrics).
-            last_row = _metrics_row(stats, data.joint_names)
+            last_row = _metrics_row(stats, data.joint_names, rd.metrics_header())
             rd.save_checkpoint(
                 _state(model, opt, epoch + 1, 0, best, (0.0, 0), config, last_row),
                 epoch + 1,
@@ -473,18 +504,25 @@ def _self_motion_table(
     )
 
 
-def _metrics_row(s: EpochStats, joints: tuple[str, ...]) -> dict[str, Any]:
+def _metrics_row(
+    s: EpochStats, joints: tuple[str, ...], header: list[str] | None = None
+) -> dict[str, Any]:
+    """The ``metrics.csv`` row of an epoch; ``header``: the columns of the run's existing
+    file (a run started before the per-term losses keeps its columns when resumed)."""
     row: dict[str, Any] = {
         "epoch": s.epoch,
         "train_loss": s.train_loss,
-        "val_loss": s.val_loss,
     }
+    row |= {f"train_{k}": v for k, v in zip(LOSS_TERMS, s.train_terms, strict=False)}
+    row["val_loss"] = s.val_loss
     row |= {f"val_rmse_{j}": r for j, r in zip(joints, s.val_rmse, strict=True)}
     row |= {
         "samples_per_s": round(s.samples_per_s, 1),
         "seconds": round(s.seconds, 3),
         "best": int(s.best),
     }
+    if header is not None:
+        row = {k: v for k, v in row.items() if k in header}
     return row
 
 
@@ -522,7 +560,10 @@ def _finish(
 
 
 def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
-    """Train and validation loss per epoch (log scale) as a PNG."""
+    """The loss per epoch (log scale) as a PNG: the training loss and, where ``metrics``
+    has them, its weighted terms (fit, inertia prior, self-motion prior; a term that is 0
+    throughout, a prior switched off, is left out), and the validation loss (the fit on the
+    validation environments, without noise)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -530,16 +571,21 @@ def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
 
     epochs = [int(r["epoch"]) for r in metrics]
     fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label in (("train_loss", "train (with noise)"), ("val_loss", "validation envs")):
-        ax.plot(
-            epochs,
-            [float(r[key]) for r in metrics],
-            label=label,
-            marker="." if len(epochs) < 30 else None,
-        )
+    curves = (
+        ("train_loss", "train total (with noise)", "-"),
+        ("train_fit", "train: fit", "--"),
+        ("train_inertia_prior", "train: inertia prior (λ-weighted)", ":"),
+        ("train_self_motion_prior", "train: self-motion prior (μ-weighted)", "-."),
+        ("val_loss", "validation envs (fit)", "-"),
+    )
+    for key, label, style in curves:
+        values = [float(r[key]) for r in metrics if r.get(key) not in (None, "")]
+        if len(values) != len(epochs) or not any(v > 0 for v in values):
+            continue
+        ax.plot(epochs, values, style, label=label, marker="." if len(epochs) < 30 else None)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("normalised residual-torque MSE")
+    ax.set_ylabel("normalised loss")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -30,6 +30,48 @@ AUTO_COMPILE_MIN_STEPS = 10_000
 COMPILE_MODES = ("auto", "on", "off")
 
 
+LOSS_TERMS = ("fit", "inertia_prior", "self_motion_prior")
+"""The terms of the loss, in the order :func:`objective_terms` returns them."""
+
+
+def objective_terms(
+    delan: ResidualDeLaN,
+    q: Tensor,
+    qd: Tensor,
+    qdd: Tensor,
+    z: Tensor,
+    tau_res: Tensor,
+    scale: Tensor,
+    inertia_scale: Tensor | None,
+    inertia_penalty: float,
+    n_dir: Tensor | None,
+    h_n: Tensor | None,
+    self_motion_penalty: float,
+) -> Tensor:
+    """The weighted terms of the loss of one batch, (3,) in :data:`LOSS_TERMS` order: the
+    fit, ``λ`` times the inertia prior and ``μ`` times the self-motion prior (a prior that is
+    off is 0); they sum to the loss (see the module docstring).
+
+    Args:
+        q, qd, qdd: (B, nq) [rad], [rad/s], [rad/s²]; z: context (B, nz).
+        tau_res: measured residual torque (B, nq) [N·m]; scale: its per-joint scale s (nq,).
+        inertia_scale: nominal inertia diagonal h (nq,) [kg·m²], or None (no inertia prior).
+        n_dir, h_n: self-motion direction (B, nq) and nominal inertia along it (B,)
+            [kg·m²], or None (no self-motion prior).
+    """
+    tau, H = delan.inverse_dynamics_and_inertia(q, qd, qdd, z)
+    fit = ((tau - tau_res) / scale).square().mean()
+    zero = torch.zeros((), dtype=fit.dtype, device=fit.device)
+    inertia, along_term = zero, zero
+    if inertia_scale is not None and inertia_penalty > 0.0:
+        H_diag = torch.diagonal(H, dim1=-2, dim2=-1)
+        inertia = inertia_penalty * (H_diag / inertia_scale).square().sum(-1).mean()
+    if n_dir is not None and h_n is not None and self_motion_penalty > 0.0:
+        along = torch.einsum("bi,bij,bj->b", n_dir, H, n_dir)
+        along_term = self_motion_penalty * (along / h_n).square().mean()
+    return torch.stack((fit, inertia, along_term))
+
+
 def objective(
     delan: ResidualDeLaN,
     q: Tensor,
@@ -44,24 +86,22 @@ def objective(
     h_n: Tensor | None,
     self_motion_penalty: float,
 ) -> Tensor:
-    """The scalar training loss (see the module docstring) of one batch.
-
-    Args:
-        q, qd, qdd: (B, nq) [rad], [rad/s], [rad/s²]; z: context (B, nz).
-        tau_res: measured residual torque (B, nq) [N·m]; scale: its per-joint scale s (nq,).
-        inertia_scale: nominal inertia diagonal h (nq,) [kg·m²], or None (no inertia prior).
-        n_dir, h_n: self-motion direction (B, nq) and nominal inertia along it (B,)
-            [kg·m²], or None (no self-motion prior).
-    """
-    tau, H = delan.inverse_dynamics_and_inertia(q, qd, qdd, z)
-    loss = ((tau - tau_res) / scale).square().mean()
-    if inertia_scale is not None and inertia_penalty > 0.0:
-        H_diag = torch.diagonal(H, dim1=-2, dim2=-1)
-        loss = loss + inertia_penalty * (H_diag / inertia_scale).square().sum(-1).mean()
-    if n_dir is not None and h_n is not None and self_motion_penalty > 0.0:
-        along = torch.einsum("bi,bij,bj->b", n_dir, H, n_dir)
-        loss = loss + self_motion_penalty * (along / h_n).square().mean()
-    return loss
+    """The scalar training loss (see the module docstring) of one batch: the sum of
+    :func:`objective_terms` (same arguments)."""
+    return objective_terms(
+        delan,
+        q,
+        qd,
+        qdd,
+        z,
+        tau_res,
+        scale,
+        inertia_scale,
+        inertia_penalty,
+        n_dir,
+        h_n,
+        self_motion_penalty,
+    ).sum()
 
 
 def should_compile(mode: str, device: torch.device, full_steps: int) -> bool:
@@ -75,7 +115,8 @@ def should_compile(mode: str, device: torch.device, full_steps: int) -> bool:
 
 
 class Objective:
-    """:func:`objective`, compiled for batches of ``batch_size`` rows when ``compile``.
+    """:func:`objective_terms` (and their sum, :func:`objective`), compiled for batches of
+    ``batch_size`` rows when ``compile``.
 
     A compiler failure (no C++ compiler, an unsupported backend) warns once and falls back
     to eager mode: the loss is the same, only slower.
@@ -85,13 +126,18 @@ class Objective:
         self.batch_size = batch_size
         self._compiled: Callable[..., Tensor] | None = None
         if compile:
-            self._compiled = torch.compile(objective, dynamic=False)
+            self._compiled = torch.compile(objective_terms, dynamic=False)
 
     @property
     def compiled(self) -> bool:
         return self._compiled is not None
 
     def __call__(self, delan: ResidualDeLaN, q: Tensor, *args: Any) -> Tensor:
+        """The loss (a scalar)."""
+        return self.terms(delan, q, *args).sum()
+
+    def terms(self, delan: ResidualDeLaN, q: Tensor, *args: Any) -> Tensor:
+        """The loss's weighted terms, (3,) in :data:`LOSS_TERMS` order."""
         if self._compiled is not None and q.shape[0] == self.batch_size:
             try:
                 return self._compiled(delan, q, *args)
@@ -103,4 +149,4 @@ class Objective:
                     RuntimeWarning,
                     stacklevel=2,
                 )
-        return objective(delan, q, *args)
+        return objective_terms(delan, q, *args)
