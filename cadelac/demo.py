@@ -85,13 +85,16 @@ def run_demo(
             rep.eval_dirs.append(d)
     log("[4/4] compare")
     plan = VideoPlan()
-    try:
-        probe_backend()
-        plan = VideoPlan(side_by_side=DEMO_VIDEO[0], scenarios=DEMO_VIDEO[1])
-    except CadelacError as exc:
-        # Without offscreen OpenGL the report is still worth having: say why it has no video.
-        rep.video_skipped = str(exc)
-        log(f"      no video: {exc}")
+    pair, scenarios = DEMO_VIDEO
+    if set(pair) <= set(DEMO_CONTROLLERS) and set(scenarios) <= set(DEMO_SCENARIOS):
+        try:
+            probe_backend()
+            plan = VideoPlan(side_by_side=pair, scenarios=scenarios)
+        except CadelacError as exc:
+            # Without offscreen OpenGL the report is still worth having: say why it has
+            # no video.
+            rep.video_skipped = str(exc)
+            log(f"      no video: {exc}")
     _, rep.report = compare(rep.eval_dirs, out / "report", videos=plan)
     rep.page = rep.report.parent / HTML_FILE
     return rep

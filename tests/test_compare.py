@@ -74,15 +74,23 @@ def test_report_csv_and_figures_exist(report: Path) -> None:
     pngs = {n for n in names if n.endswith(".png")}
     assert {
         "chirp_direct_ee_path.png",
-        "chirp_direct_joint4_over_time.png",
-        "chirp_direct_rmse_bars.png",
-        "pick-place_direct_rmse_bars.png",
+        "chirp_direct_residual_per_joint.png",  # the oracle predicts a residual
+        "chirp_direct_error_boxplots.png",
+        "pick-place_direct_ee_path.png",
+        "pick-place_direct_error_boxplots.png",
     } <= pngs
+    # No controller here has a latent context, so no context figure.
+    assert not [p for p in pngs if "context_z" in p]
     for p in pngs:
         assert (report / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = (report / "report.md").read_text()
     for p in pngs:
         assert f"]({p})" in text
+    # The page holds the same figures inside it, one section per scenario.
+    page = (report / "report.html").read_text()
+    assert page.count("<figure><img") == len(pngs)
+    assert page.count('<section class="scenario"') == 2
+    assert "](report.html)" in text
 
 
 def value(cell: str) -> float:
@@ -239,7 +247,9 @@ def test_cli_compare(eval_dirs: list[Path], tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     assert "chirp (direct): position tracking RMSE [rad]" in r.output
     assert f"report: {tmp_path / 'report.md'}" in r.output
+    assert f"page: {tmp_path / 'report.html'}" in r.output
     assert not list(tmp_path.glob("*.png"))
+    assert "<table" in (tmp_path / "report.html").read_text()
 
 
 def test_cli_compare_without_results_exits_2(tmp_path: Path) -> None:
@@ -449,8 +459,8 @@ def test_full_disk_while_writing_the_report_keeps_the_old_one(
     (out / "report.md").write_text("old report\n")
     real = compare_mod.write_markdown
 
-    def full(tables: Any, path: Path, figures: list[str]) -> None:
-        real(tables, path, figures)
+    def full(tables: Any, path: Path, figures: list[str], *rest: Any) -> None:
+        real(tables, path, figures, *rest)
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
     monkeypatch.setattr(compare_mod, "write_markdown", full)

@@ -52,6 +52,20 @@ def test_run_demo_produces_a_report(tmp_path: Path) -> None:
     for c in controllers:
         assert f"| {c} |" in text
     assert lines[0].startswith("[1/4] collect") and lines[-1] == "[4/4] compare"
+    # The page the demo points to holds the tables, the figures and the one video.
+    assert rep.page == tmp_path / "report" / "report.html"
+    page = rep.page.read_text()
+    assert page.count("<video") == 1 and 'src="data:video/mp4;base64,' in page
+    assert (tmp_path / "report" / "pick-place_robot_nominal_vs_cadelac.mp4").is_file()
+    assert page.count('<table class="results">') >= len(demo.DEMO_SCENARIOS) * 5
+    # The cadelac policy logs its context, and compare draws it for every scenario.
+    for scn in demo.DEMO_SCENARIOS:
+        with open_dataset(tmp_path / "eval" / f"cadelac_{scn}" / "episodes.h5") as ds:
+            ep = ds.episode(ds.episode_names[0])
+            assert ep.extra_arrays["z"].shape == (ep.num_samples, 10)  # the default nz
+        with open_dataset(tmp_path / "eval" / f"nominal_{scn}" / "episodes.h5") as ds:
+            assert "z" not in ds.array_names
+        assert (tmp_path / "report" / f"{scn}_{default_mode(scn)}_context_z_cadelac.png").is_file()
     assert f"[2/4] train the smoke preset → {rep.run_dir}" in lines
 
     # A second run reuses the dataset and resumes the finished run (one evaluation only, to
@@ -78,6 +92,7 @@ def test_cli_demo_prints_the_report(monkeypatch: pytest.MonkeyPatch, tmp_path: P
             dataset=out / "d.h5",
             run_dir=out / "run",
             report=out / "report" / "report.md",
+            page=out / "report" / "report.html",
         )
 
     monkeypatch.setenv("COLUMNS", "1000")
@@ -85,4 +100,5 @@ def test_cli_demo_prints_the_report(monkeypatch: pytest.MonkeyPatch, tmp_path: P
     r = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--workers", "2"])
     assert r.exit_code == 0, r.output
     assert f"report: {tmp_path / 'report' / 'report.md'}" in r.output
+    assert f"open in a browser: {tmp_path / 'report' / 'report.html'}" in r.output
     assert seen["out"] == tmp_path and seen["workers"] == 2 and seen["force"] is False

@@ -230,8 +230,8 @@ def test_a_refused_resume_changes_nothing_on_disk(
 def test_divergence_before_any_checkpoint_says_so_and_the_run_can_start_again(
     work: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = objective_module.objective
-    monkeypatch.setattr(objective_module, "objective", lambda *a: real(*a) * math.nan)
+    real = objective_module.objective_terms
+    monkeypatch.setattr(objective_module, "objective_terms", lambda *a: real(*a) * math.nan)
     run = tmp_path / "run"
     with pytest.raises(TrainingDivergedError) as info:
         train_from_cli(work / "data.h5", run, "smoke", config=TINY)
@@ -239,7 +239,7 @@ def test_divergence_before_any_checkpoint_says_so_and_the_run_can_start_again(
     assert "no checkpoint had been saved yet" in message and "last good" not in message
     with pytest.raises(RunDirError, match="holds no checkpoint: training stopped before"):
         load_model(run, "best")
-    monkeypatch.setattr(objective_module, "objective", real)
+    monkeypatch.setattr(objective_module, "objective_terms", real)
     train_from_cli(work / "data.h5", run, "smoke", config=TINY)  # same --run, fresh
     _assert_same_run(run, work / "full")
 

@@ -209,6 +209,11 @@ def test_run_directory_contents(dataset: Path, tmp_path: Path) -> None:
     assert max(result.val_rmse_nominal) > 1.0  # the payloads make a real residual
     rows = (run / "metrics.csv").read_text().splitlines()
     assert len(rows) == 3 and "val_rmse_panda_joint7" in rows[0]
+    # The loss per term: the weighted fit and priors add up to the training loss.
+    for row in csv.DictReader((run / "metrics.csv").open()):
+        terms = [float(row[f"train_{k}"]) for k in objective_module.LOSS_TERMS]
+        assert sum(terms) == pytest.approx(float(row["train_loss"]), rel=1e-5)
+        assert terms[0] > 0 and terms[1] > 0  # the default config has the inertia prior on
     # Checkpoints are weights-only loadable and export to CasADi.
     state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert state["epoch"] == 2 and state["batch"] == 0
@@ -283,15 +288,15 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
     dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = {"n": 0}
-    real = objective_module.objective
+    real = objective_module.objective_terms
     batches = math.ceil(6 * (T - 5) / 64)
 
     def poisoned(*args: Any) -> torch.Tensor:
         calls["n"] += 1
-        loss = real(*args)
-        return loss * float("nan") if calls["n"] > batches else loss
+        terms = real(*args)
+        return terms * float("nan") if calls["n"] > batches else terms
 
-    monkeypatch.setattr(objective_module, "objective", poisoned)
+    monkeypatch.setattr(objective_module, "objective_terms", poisoned)
     with pytest.raises(TrainingDivergedError, match="epoch 2"):
         train(dataset, tmp_path / "run", _cfg(epochs=3))
     state = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
@@ -377,6 +382,12 @@ def test_objective_is_the_fit_plus_both_priors() -> None:
     want = fit + lam * prior_diag + mu * ((along / h_n) ** 2).mean()
     got = objective_module.objective(delan, q, qd, qdd, z, tau, scale, inertia, lam, n_dir, h_n, mu)
     torch.testing.assert_close(got, want)
+    terms = objective_module.objective_terms(
+        delan, q, qd, qdd, z, tau, scale, inertia, lam, n_dir, h_n, mu
+    )
+    torch.testing.assert_close(
+        terms, torch.stack([fit, lam * prior_diag, mu * ((along / h_n) ** 2).mean()])
+    )
     bare = objective_module.objective(delan, q, qd, qdd, z, tau, scale, None, 0.0, None, None, 0.0)
     torch.testing.assert_close(bare, fit)
 
@@ -422,3 +433,22 @@ def test_compiled_objective_matches_eager_in_value_and_gradients() -> None:
     torch.testing.assert_close(l1, l2, rtol=1e-5, atol=1e-6)
     for a, b in zip(g1, g2, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()) + 1e-8)
+
+
+def test_a_run_from_before_the_loss_terms_resumes_with_its_columns(
+    dataset: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "old"
+    train(dataset, run, _cfg(epochs=1))
+    # What a run directory written before the per-term losses holds: no train_* columns.
+    old = [f"train_{k}" for k in objective_module.LOSS_TERMS]
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    header = [k for k in rows[0] if k not in old]
+    with (run / "metrics.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=header, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    train(dataset, run, _cfg(epochs=2), resume=True)
+    again = list(csv.DictReader((run / "metrics.csv").open()))
+    assert len(again) == 2 and list(again[1]) == header
+    assert (run / "loss_curve.png").is_file()  # drawn from the columns there are
