@@ -24,8 +24,12 @@ DAE = """<?xml version="1.0" encoding="utf-8"?>
   <library_geometries>
     <geometry id="quad"><mesh>
       <source id="quad-pos">
-        <float_array id="quad-pos-array" count="15">0 0 0 1000 0 0 1000 1000 0 0 1000 0 0 0 1000</float_array>
-        <technique_common><accessor source="#quad-pos-array" count="5" stride="3"/></technique_common>
+        <float_array id="quad-pos-array" count="15">
+          0 0 0  1000 0 0  1000 1000 0  0 1000 0  0 0 1000
+        </float_array>
+        <technique_common>
+          <accessor source="#quad-pos-array" count="5" stride="3"/>
+        </technique_common>
       </source>
       <source id="quad-n">
         <float_array id="quad-n-array" count="3">0 0 1</float_array>
