@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy install-robot test-hardware clean
+.PHONY: render-deps browser-deps bench-render setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy install-robot test-hardware clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -15,14 +15,35 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-demo: $(STAMP)
+# System libraries, installed with apt-get (as root) only when missing: Mesa's EGL for the
+# offscreen rendering of rollout videos, Debian's Chromium for the report's browser test.
+RENDER_PACKAGES := libegl1 libegl-mesa0
+BROWSER_PACKAGES := chromium
+define apt_install_missing
+	@missing=""; for p in $(1); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" != 0 ] || ! command -v apt-get >/dev/null; then \
+	    echo "make: install the system package(s)$$missing (apt-get install$$missing, as root)"; exit 1; fi; \
+	  echo "make: apt-get install$$missing"; \
+	  apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $$missing >/dev/null; \
+	fi
+endef
+
+render-deps:
+	$(call apt_install_missing,$(RENDER_PACKAGES))
+
+browser-deps:
+	$(call apt_install_missing,$(BROWSER_PACKAGES))
+
+demo: $(STAMP) render-deps
 	$(BIN)/cadelac demo
 
-test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+# CADELAC_REQUIRE_BROWSER: the report's Chromium test fails, not skips, without the browser.
+test: $(STAMP) render-deps browser-deps
+	CADELAC_REQUIRE_BROWSER=1 $(BIN)/python -m pytest -n 2 -q
 
-test-all: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q -m ''
+test-all: $(STAMP) render-deps browser-deps
+	CADELAC_REQUIRE_BROWSER=1 $(BIN)/python -m pytest -n 2 -q -m ''
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check cadelac cadelac_cli tests bench
@@ -53,6 +74,9 @@ install-robot: $(STAMP)
 
 test-hardware: install-robot
 	$(BIN)/python -m pytest -q -m hardware tests/deploy
+
+bench-render: $(STAMP) render-deps
+	$(BIN)/python bench/bench_render.py
 
 bench-deploy: $(STAMP)
 	$(BIN)/python bench/bench_deploy.py

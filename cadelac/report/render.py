@@ -160,7 +160,7 @@ class TileRenderer:
         centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
         self.cam.lookat[:] = 0.6 * centre + 0.4 * np.array([0.0, 0.0, 0.45])
         span = float(np.max(points.max(axis=0) - points.min(axis=0)))
-        self.cam.distance = 1.25 + 0.9 * span
+        self.cam.distance = 1.05 + 0.8 * span
 
     def _polyline(self, pts: np.ndarray, width: float, rgba: Sequence[float]) -> None:
         for a, b in itertools.pairwise(pts):

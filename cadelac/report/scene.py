@@ -33,6 +33,10 @@ OFFSAMPLES = 0
 """Multisampling of the offscreen buffer: none, because on a software renderer (Mesa's
 llvmpipe, what EGL gives a server without a GPU) 4x MSAA made a 640x480 frame about three
 times slower (reading the pixels waits for the resolve); H.264 softens the edges anyway."""
+MESH_CELL = 0.003
+"""Grid [m] the visual meshes are simplified on (:func:`simplified`): 3 mm is under a pixel
+at the default camera distance and cuts the Panda's 150 k triangles to about a third, which
+a software renderer draws in proportion faster."""
 _MUJOCO_MESH_SUFFIXES = (".stl", ".obj", ".msh")
 
 
@@ -62,9 +66,38 @@ def _package_dirs(urdf: Path) -> list[str]:
     return [str(p) for p in urdf.parents]
 
 
+def simplified(part: MeshPart, cell: float) -> MeshPart:
+    """``part`` with its vertices merged on a grid of ``cell`` [m] (vertex clustering):
+    each occupied cell keeps the mean of its vertices, and triangles that collapse are
+    dropped. Shapes keep their outline to about ``cell``; the triangle count falls a lot
+    for finely tessellated CAD meshes."""
+    if cell <= 0.0:
+        return part
+    keys = np.floor(part.vertices / cell).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    merged = np.zeros((counts.size, 3))
+    np.add.at(merged, inverse, part.vertices)
+    merged /= counts[:, None]
+    faces = inverse[part.faces]
+    keep = (
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    )
+    faces = faces[keep]
+    # Duplicate triangles (the same three cells) add nothing; the first of each is kept.
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    faces = faces[np.sort(first)]
+    used = np.unique(faces)
+    if used.size < 4 or faces.shape[0] < 4:  # a part smaller than the grid stays as it is
+        return part
+    remap = np.full(counts.size, -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return MeshPart(merged[used].astype(np.float32), remap[faces].astype(np.int32), part.rgba)
+
+
 @cache
 def _mesh_parts(path: str) -> tuple[MeshPart, ...]:
-    return tuple(read_collada(Path(path)))
+    return tuple(simplified(p, MESH_CELL) for p in read_collada(Path(path)))
 
 
 def build_scene(spec: RobotSpec, width: int, height: int) -> RobotScene:
@@ -114,7 +147,7 @@ def build_scene(spec: RobotSpec, width: int, height: int) -> RobotScene:
         width=256,
         height=256,
     )
-    floor_mat = ms.add_material(name="floor", texrepeat=[8, 8], reflectance=0.05)
+    floor_mat = ms.add_material(name="floor", texrepeat=[8, 8], reflectance=0.0)
     floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = floor_tex.name
     world.add_geom(
         type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], material="floor", contype=0
