@@ -31,6 +31,9 @@ from cadelac_cli.common import (
 )
 
 
+MAX_VIDEOS = 1000
+
+
 def results_table(results: dict) -> Table:
     agg = results["aggregate"]
     joints = [f"q{i + 1}" for i in range(len(agg["position_rmse"]))]
@@ -138,7 +141,7 @@ def eval_command(
     video: Annotated[
         int,
         typer.Option(
-            help="Also render the first N episodes into OUT/videos/ (MP4; 0: none).", min=0
+            help="Also render the first N episodes into OUT/videos/ (MP4; 0: none).",
         ),
     ] = 0,
 ) -> None:
@@ -165,6 +168,8 @@ def eval_command(
         check_eval_seed(cfg)
         out_dir = check_output_dir(out or Path("runs") / "eval" / f"{controller}_{scenario}_{mode}")
         check_workers(workers)
+        if not 0 <= video <= MAX_VIDEOS:
+            raise ConfigError(f"--video must be >= 0 and <= {MAX_VIDEOS} episodes, got {video}")
         if video:
             probe_backend()  # before the evaluation runs, not after
         progress = Progress(

@@ -168,3 +168,39 @@ def test_no_gl_backend_names_the_package(
     r = runner.invoke(app, ["render", str(pick_place_evals["lqr"]), "--out", "/tmp/x.mp4"])
     assert r.exit_code == 2
     assert r.output.count("\n") == 1 and "install libegl1" in r.output, r.output
+
+
+def test_eval_video_renders_the_first_episodes(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    args = ["eval", "--controller", "lqr", "--scenario", "chirp", "--envs", "2", "--trajs", "1"]
+    args += ["--duration", "0.5", "--out", str(out)]
+    r = runner.invoke(app, [*args, "--video", "1"])
+    assert r.exit_code == 0, r.output
+    assert [p.name for p in (out / "videos").iterdir()] == ["e001_t000.mp4"]
+    assert f"video: {out / 'videos' / 'e001_t000.mp4'}" in r.output
+    # Frames of the whole episode (samples at 0 .. 0.48 s; at 30 fps: 15), 640x480.
+    assert iio.imread(out / "videos" / "e001_t000.mp4").shape == (15, 480, 640, 3)
+    bad = runner.invoke(app, [*args, "--video", "-1", "--force"])
+    assert bad.exit_code == 2 and "--video must be >= 0" in bad.output
+
+
+def test_meshes_are_simplified_within_the_grid() -> None:
+    from cadelac.report.collada import MeshPart
+    from cadelac.report.scene import simplified
+
+    # A finely tessellated unit sphere (radius 5 cm, ~20 k triangles).
+    n = 100
+    th, ph = np.meshgrid(np.linspace(0, np.pi, n), np.linspace(0, 2 * np.pi, n), indexing="ij")
+    v = 0.05 * np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
+    idx = np.arange(n * n).reshape(n, n)
+    quads = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 4)
+    faces = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    part = MeshPart(v.reshape(-1, 3).astype(np.float32), faces.astype(np.int32), (1, 1, 1, 1))
+    small = simplified(part, 0.005)
+    assert small.faces.shape[0] < 0.3 * part.faces.shape[0]
+    radii = np.linalg.norm(small.vertices, axis=1)
+    assert np.all(np.abs(radii - 0.05) < 0.005)  # the shape within the grid cell
+    assert small.faces.max() < small.vertices.shape[0]
+    # A part smaller than one cell stays as it was.
+    tiny = MeshPart(part.vertices * 1e-3 + 0.0025, part.faces, part.rgba)
+    assert simplified(tiny, 0.005) is tiny
