@@ -30,7 +30,6 @@ from cadelac_cli.common import (
     console,
 )
 
-
 MAX_VIDEOS = 1000
 
 
