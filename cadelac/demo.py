@@ -11,6 +11,7 @@ from cadelac.compare import HTML_FILE, compare
 from cadelac.errors import CadelacError
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.report.gl import probe_backend
+from cadelac.report.render import RenderSettings
 from cadelac.report.videos import VideoPlan
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.train import train_from_cli
@@ -20,6 +21,9 @@ DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
 DEMO_VIDEO = (("nominal", "cadelac"), ("pick-place",))
 """The demo's one video: nominal vs CaDeLaC side by side on the pick-and-place episode,
 where the payload changes four times (one video keeps ``make demo`` short)."""
+DEMO_VIDEO_FPS = 20
+"""Its frame rate: two 640x480 tiles per frame; 20 fps rather than the default 30 saves a
+third of the rendering time (``bench/bench_render.py --side-by-side --fps 20``)."""
 
 
 @dataclass
@@ -89,7 +93,11 @@ def run_demo(
     if set(pair) <= set(DEMO_CONTROLLERS) and set(scenarios) <= set(DEMO_SCENARIOS):
         try:
             probe_backend()
-            plan = VideoPlan(side_by_side=pair, scenarios=scenarios)
+            plan = VideoPlan(
+                side_by_side=pair,
+                scenarios=scenarios,
+                settings=RenderSettings(fps=DEMO_VIDEO_FPS),
+            )
         except CadelacError as exc:
             # Without offscreen OpenGL the report is still worth having: say why it has
             # no video.
