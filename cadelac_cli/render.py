@@ -46,7 +46,7 @@ def render_command(
         if out is None:
             stem = name if len(tracks) == 1 else f"{name}_{'_vs_'.join(t.label for t in tracks)}"
             out = eval_dirs[0] / VIDEO_DIR / f"{stem}.mp4"
-            out.parent.mkdir(exist_ok=True)
+        # Checked before any frame is drawn; the folder is made by render_video.
         target, _ = video_path(check_output_file(out))
         res = render_video(tracks, check_output_file(target), settings)
         console.print(

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from cadelac.errors import ConfigError
+from cadelac.io.paths import check_output_dir
 from cadelac.report.figures import scenario_key, showcase_episode
 from cadelac.report.render import (
     RenderSettings,
@@ -145,8 +146,7 @@ def render_episodes(
     if count < 1:
         raise ConfigError(f"--video must be >= 1 episode, got {count}")
     names = episode_names(eval_dir)[:count]
-    folder = eval_dir / VIDEO_DIR
-    folder.mkdir(exist_ok=True)
+    folder = check_output_dir(eval_dir / VIDEO_DIR, "the video folder")
     done = []
     for name in names:
         target, _ = video_path(folder / f"{name}.mp4")
