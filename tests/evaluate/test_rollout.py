@@ -53,6 +53,10 @@ class SpyPolicy:
         # Tags each prediction with the number of decisions taken so far (the context age).
         return np.full(7, float(self.acts))
 
+    def context(self) -> np.ndarray | None:
+        # A latent context tagged the same way: the logged z must be that of the decision.
+        return np.full(2, float(self.acts))
+
     def set_true_payload(self, payload: Payload) -> None:
         self.payloads.append((self.acts, payload))
 
@@ -131,6 +135,10 @@ def test_predicted_residual_uses_the_context_of_that_step(
     )
     # Sample j is predicted after j + 1 decisions: with the context used at step j.
     np.testing.assert_array_equal(r.record.extra_arrays["tau_pred"][:, 0], np.arange(1, 11))
+    # The logged context of sample j is the one decision j used, the same as its prediction's.
+    np.testing.assert_array_equal(
+        r.record.extra_arrays["z"], np.repeat(np.arange(1, 11), 2).reshape(10, 2)
+    )
     # tau_prev is the torque applied over the previous period (none at k = 0).
     assert spy.tau_prev[0] is None
     for k in range(1, 10):
@@ -156,6 +164,7 @@ def test_payload_events_change_the_load_at_their_sample(
     assert spy.payloads == [(0, NO_PAYLOAD), (15, pick), (35, NO_PAYLOAD)]
     np.testing.assert_array_equal(r.record.extra_attrs["event_times"], [0.3, 0.7])
     np.testing.assert_array_equal(r.record.extra_attrs["event_masses"], [2.0, 0.0])
+    np.testing.assert_array_equal(r.record.extra_attrs["event_coms"], [[0, 0, 0.1], [0, 0, 0]])
     # Physics: while loaded the residual is the payload's inverse dynamics (to a few %: the
     # finite-difference acceleration over the 20 ms hold),
     # and without it only that discretisation share is left.
