@@ -191,6 +191,8 @@ class TileRenderer:
     ) -> np.ndarray:
         """One frame (height, width, 3) uint8 of the arm at ``q`` [rad]."""
         m, d, sc = self.model, self.data, self.scene
+        # Side by side with another robot, that robot's context was current last.
+        self.ctx.make_current()
         d.qpos[: sc.nq] = q
         r = payload_radius(mass)
         gid = sc.payload_geom
