@@ -42,9 +42,10 @@ import numpy as np
 
 from cadelac.errors import CadelacError
 from cadelac.io.atomic import commit
-from cadelac.report.figures import FigureFile, make_figures
-from cadelac.report.html import HtmlTable, Media, Section, write_html
-from cadelac.report.videos import VideoFile, VideoPlan, report_videos
+from cadelac.report.figures import make_figures
+from cadelac.report.html import HtmlTable
+from cadelac.report.page import HTML_FILE, training_curves, write_report_html
+from cadelac.report.videos import VideoPlan, report_videos
 from cadelac.results import RESULTS_FILE, RESULTS_FORMAT
 from cadelac.results.statistics import (
     DEFAULT_LEVEL,
@@ -56,9 +57,6 @@ from cadelac.results.statistics import (
     select,
 )
 
-LOSS_CURVE_FILE = "loss_curve.png"
-"""The training curve a run directory holds (:mod:`cadelac.training.loop` draws it)."""
-HTML_FILE = "report.html"
 RESULTS_VERSION = 1
 """Newest ``version`` of ``eval_results.json`` this code reads."""
 LOG_ARRAYS = ("tau_pred", "ee_pos", "ee_ref")
@@ -585,55 +583,6 @@ def html_tables(tabs: Sequence[Table]) -> list[HtmlTable]:
     return out
 
 
-def write_report_html(
-    tables: Mapping[str, list[Table]],
-    figures: Sequence[FigureFile],
-    videos: Sequence[VideoFile],
-    training: Sequence[Path],
-    path: Path,
-) -> None:
-    """``report.html``: per scenario its videos, tables and figures, then the training
-    curves of the runs the controllers came from (:mod:`cadelac.report.html`)."""
-    sections = {scn: Section(scn, tables=html_tables(tabs)) for scn, tabs in tables.items()}
-    for f in figures:
-        sections.setdefault(f.scenario, Section(f.scenario)).figures.append(
-            Media(f.path, f.caption)
-        )
-    for v in videos:
-        sections.setdefault(v.scenario, Section(v.scenario)).videos.append(Media(v.path, v.caption))
-    ordered = [sections[k] for k in sorted(sections)]
-    if training:
-        ordered.append(
-            Section(
-                "training",
-                figures=[
-                    Media(p, f"Loss per epoch of {p.parent}: the fit, each prior and validation.")
-                    for p in training
-                ],
-            )
-        )
-    write_html(
-        path,
-        "CaDeLaC comparison",
-        ordered,
-        intro=f"Tables: {_INTERVAL_NOTE}; bold: an interval wholly below the next best's.",
-    )
-
-
-def training_curves(results: Sequence[Mapping[str, Any]]) -> list[Path]:
-    """The ``loss_curve.png`` of every trained run the results name (each once)."""
-    seen: list[Path] = []
-    for r in results:
-        if not r.get("run_dir"):
-            continue
-        run = Path(r["run_dir"])
-        run = run if run.is_dir() else run.parent
-        png = run / LOSS_CURVE_FILE
-        if png.is_file() and png not in seen:
-            seen.append(png)
-    return seen
-
-
 @contextlib.contextmanager
 def _write_errors(out_dir: Path) -> Iterator[None]:
     try:
@@ -685,7 +634,14 @@ def compare(
                 [str(f.path) for f in figs],
                 [v.path.name for v in clips if v.path.parent == stage],
             )
-            write_report_html(tables, figs, clips, training_curves(results), stage / HTML_FILE)
+            write_report_html(
+                {scn: html_tables(tabs) for scn, tabs in tables.items()},
+                figs,
+                clips,
+                training_curves(results),
+                stage / HTML_FILE,
+                intro=f"Tables: {_INTERVAL_NOTE}; bold: an interval wholly below the next best's.",
+            )
             # Published only once every output rendered; each rename is durable.
             for p in sorted(stage.iterdir()):
                 commit(p, out_dir / p.name)

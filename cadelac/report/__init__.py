@@ -5,5 +5,6 @@
   :mod:`cadelac.report.gl`);
 * :mod:`cadelac.report.videos` — which videos an evaluation and a comparison get;
 * :mod:`cadelac.report.figures` — the figures ``compare`` draws per scenario;
-* :mod:`cadelac.report.html` — ``report.html``, everything embedded in one file.
+* :mod:`cadelac.report.html` — a self-contained HTML page, everything embedded in one file;
+* :mod:`cadelac.report.page` — what ``compare``'s ``report.html`` holds, in which order.
 """
