@@ -29,6 +29,8 @@ table.results th, table.results td { border: 1px solid #d5dbe1; padding: 0.25em 
 text-align: right; }
 table.results th:first-child, table.results td:first-child { text-align: left; }
 table.results thead th { background: #eef1f5; }
+div.tablewrap { overflow-x: auto; }
+table.results td { white-space: nowrap; }
 table.results td.best { font-weight: bold; background: #e5f4e8; }
 table.results tr.paper td { color: #6a737d; font-style: italic; }
 figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #e3e7eb; }
