@@ -14,7 +14,7 @@ from cadelac.report.gl import probe_backend
 from cadelac.report.render import RenderSettings
 from cadelac.report.videos import VideoPlan
 from cadelac.scenarios import ScenarioConfig, default_mode
-from cadelac.train import train_from_cli
+from cadelac.training import train_from_cli
 
 DEMO_CONTROLLERS = ("nominal", "ekf-paper", "ekf", "rls", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
@@ -50,8 +50,8 @@ def run_demo(
     log: Callable[[str], None] = print,
 ) -> DemoReport:
     """Collect into ``out/dataset.h5`` (reused unless ``force``), train ``preset`` into
-        ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
-        into ``out/eval/`` and compare them into ``out/report/`` (its page, ``report.html``, with
+    ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
+    into ``out/eval/`` and compare them into ``out/report/`` (its page, ``report.html``, with
     the side-by-side video of :data:`DEMO_VIDEO` when offscreen OpenGL works)."""
     out.mkdir(parents=True, exist_ok=True)
     dataset = out / "dataset.h5"
@@ -81,11 +81,8 @@ def run_demo(
                 scenario_config=ScenarioConfig(envs=eval_envs, trajs=eval_trajs, seed=1),
             )
             res = evaluate(cfg, d, workers=workers or 1, force=True)
-            a = res.results["aggregate"]
-            log(
-                f"      {scn:<11} {c:<8} EE RMSE {1e3 * a['ee_rmse']:7.2f} mm, "
-                f"diverged {a['diverged']}"
-            )
+            a = res.results.aggregate
+            log(f"      {scn:<11} {c:<8} EE RMSE {1e3 * a.ee_rmse:7.2f} mm, diverged {a.diverged}")
             rep.eval_dirs.append(d)
     log("[4/4] compare")
     plan = VideoPlan()

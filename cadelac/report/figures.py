@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from cadelac.io import EpisodeRecord, open_dataset
+from cadelac.results import EvalResults
 from cadelac.results.statistics import bootstrap_mean, common_subset, select
 
 PCA_EPISODES = 50
@@ -57,30 +58,36 @@ def colour(controller: str) -> str:
     return palette[7 + sum(map(ord, controller)) % 3]
 
 
-def scenario_key(r: Mapping[str, Any]) -> str:
+def scenario_key(r: EvalResults) -> str:
     """The file-name stem of a result's scenario: ``chirp_direct``."""
-    return f"{r['scenario']}_{r['mode']}"
+    return f"{r.scenario}_{r.mode}"
 
 
-def _log(r: Mapping[str, Any]) -> Path:
-    return Path(r["_dir"]) / "episodes.h5"
+def scenario_label(r: EvalResults) -> str:
+    """The section a result's scenario has in the report: ``chirp (direct)``."""
+    return f"{r.scenario} ({r.mode})"
 
 
-def showcase_episode(rs: Sequence[Mapping[str, Any]]) -> str | None:
+def log_path(r: EvalResults) -> Path:
+    """The ``episodes.h5`` beside a result (a result built in memory has none: ``.``)."""
+    return (r.directory or Path(".")) / "episodes.h5"
+
+
+def showcase_episode(rs: Sequence[EvalResults]) -> str | None:
     """The episode every figure of a scenario shows (see the module docstring)."""
-    names = common_subset({r["controller"]: r["episodes"] for r in rs})
-    logged = [r for r in rs if _log(r).is_file()]
+    names = common_subset({r.controller: r.episodes for r in rs})
+    logged = [r for r in rs if r.directory is not None and log_path(r).is_file()]
     if not logged:
         return None
-    pool = names or [e["name"] for e in logged[0]["episodes"]]
-    mass = {e["name"]: e["payload_mass"] for r in logged for e in r["episodes"]}
+    pool = names or [e.name for e in logged[0].episodes]
+    mass = {e.name: e.payload_mass for r in logged for e in r.episodes}
     # Among the heaviest, the first in order (deterministic).
     return max(pool, key=lambda n: (mass.get(n, 0.0), -pool.index(n)))
 
 
-def _episode(r: Mapping[str, Any], name: str) -> EpisodeRecord | None:
-    log = _log(r)
-    if not log.is_file():
+def _episode(r: EvalResults, name: str) -> EpisodeRecord | None:
+    log = log_path(r)
+    if r.directory is None or not log.is_file():
         return None
     with open_dataset(log) as ds:
         if name not in ds.episode_names:
@@ -147,14 +154,14 @@ def _pca(samples: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return mean, vt[:k], ratio[:k]
 
 
-def context_z(r: Mapping[str, Any], ep: EpisodeRecord, title: str, path: Path) -> Path | None:
+def context_z(r: EvalResults, ep: EpisodeRecord, title: str, path: Path) -> Path | None:
     """The context figure of one controller (None when its log holds no ``z``)."""
     import matplotlib.pyplot as plt
 
     if "z" not in ep.extra_arrays:
         return None
     per_episode: list[tuple[float, np.ndarray]] = []
-    with open_dataset(_log(r)) as ds:
+    with open_dataset(log_path(r)) as ds:
         if "z" not in ds.array_names:
             return None
         for name in ds.episode_names[:PCA_EPISODES]:
@@ -190,7 +197,7 @@ def context_z(r: Mapping[str, Any], ep: EpisodeRecord, title: str, path: Path) -
         fig.suptitle(title)
         return _save(fig, path)
     pc1 = np.array([float(((z - mean) @ comps[0]).mean()) for _, z in per_episode])
-    axes[1].scatter(m, pc1, s=18, color=colour(str(r["controller"])))
+    axes[1].scatter(m, pc1, s=18, color=colour(r.controller))
     axes[1].set_xlabel("episode payload mass [kg]")
     axes[1].set_ylabel("mean PC1 over the episode")
     axes[1].set_title(f"{len(m)} episodes")
@@ -234,20 +241,20 @@ def residuals(eps: Mapping[str, EpisodeRecord], title: str, path: Path) -> Path 
     return _save(fig, path)
 
 
-def error_boxplots(rs: Sequence[Mapping[str, Any]], title: str, path: Path) -> Path:
+def error_boxplots(rs: Sequence[EvalResults], title: str, path: Path) -> Path:
     """Per-joint position RMSE and EE RMSE boxes across episodes, with the mean's interval."""
     import matplotlib.pyplot as plt
 
-    names = common_subset({r["controller"]: r["episodes"] for r in rs})
-    ctrls = [r["controller"] for r in rs]
-    eps = {r["controller"]: (select(r["episodes"], names) if names else r["episodes"]) for r in rs}
-    nq = len(rs[0]["joint_names"])
+    names = common_subset({r.controller: r.episodes for r in rs})
+    ctrls = [r.controller for r in rs]
+    eps = {r.controller: (select(r.episodes, names) if names else list(r.episodes)) for r in rs}
+    nq = rs[0].nq
     fig, axes = plt.subplots(
         1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": [4, 1]}, constrained_layout=True
     )
     width = 0.8 / len(ctrls)
     for i, c in enumerate(ctrls):
-        data = np.array([e["position_rmse"] for e in eps[c]], dtype=float).reshape(-1, nq)
+        data = np.array([e.position_rmse for e in eps[c]], dtype=float).reshape(-1, nq)
         pos = np.arange(nq) + (i - (len(ctrls) - 1) / 2) * width
         box = axes[0].boxplot(
             data,
@@ -270,7 +277,7 @@ def error_boxplots(rs: Sequence[Mapping[str, Any]], title: str, path: Path) -> P
             capsize=2,
             label=c,
         )
-        ee = 1e3 * np.array([e["ee_rmse"] for e in eps[c]], dtype=float)
+        ee = 1e3 * np.array([e.ee_rmse for e in eps[c]], dtype=float)
         b2 = axes[1].boxplot(
             [ee],
             positions=[i],
@@ -304,19 +311,19 @@ def error_boxplots(rs: Sequence[Mapping[str, Any]], title: str, path: Path) -> P
     return _save(fig, path)
 
 
-def make_figures(results: Sequence[Mapping[str, Any]], out_dir: Path) -> list[FigureFile]:
+def make_figures(results: Sequence[EvalResults], out_dir: Path) -> list[FigureFile]:
     """Every figure of every scenario into ``out_dir``, in report order."""
     import matplotlib
 
     matplotlib.use("Agg")
 
-    by_scn: dict[str, list[Mapping[str, Any]]] = defaultdict(list)
+    by_scn: dict[str, list[EvalResults]] = defaultdict(list)
     for r in results:
         by_scn[scenario_key(r)].append(r)
     figs: list[FigureFile] = []
     for scn, rs in sorted(by_scn.items()):
-        rs = sorted(rs, key=lambda r: r["controller"])
-        label = f"{rs[0]['scenario']} ({rs[0]['mode']})"
+        rs = sorted(rs, key=lambda r: r.controller)
+        label = scenario_label(rs[0])
 
         def add(path: Path | None, caption: str, label: str = label) -> None:
             if path is not None:
@@ -328,7 +335,7 @@ def make_figures(results: Sequence[Mapping[str, Any]], out_dir: Path) -> list[Fi
             for r in rs:
                 ep = _episode(r, name)
                 if ep is not None:
-                    eps[str(r["controller"])] = ep
+                    eps[r.controller] = ep
         if eps:
             mass = max(e.payload_mass for e in eps.values())
             add(
@@ -341,7 +348,7 @@ def make_figures(results: Sequence[Mapping[str, Any]], out_dir: Path) -> list[Fi
                 "reference (dashed).",
             )
             for r in rs:
-                c = str(r["controller"])
+                c = r.controller
                 if c in eps:
                     add(
                         context_z(

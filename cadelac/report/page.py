@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 from cadelac.report.figures import FigureFile
 from cadelac.report.html import HtmlTable, Media, Section, write_html
 from cadelac.report.videos import VideoFile
+from cadelac.results import EvalResults
 
 HTML_FILE = "report.html"
 LOSS_CURVE_FILE = "loss_curve.png"
@@ -22,13 +22,13 @@ LOSS_CURVE_FILE = "loss_curve.png"
 so the report need not import torch)."""
 
 
-def training_curves(results: Sequence[Mapping[str, Any]]) -> list[Path]:
+def training_curves(results: Sequence[EvalResults]) -> list[Path]:
     """The ``loss_curve.png`` of every trained run the results name (each once)."""
     seen: list[Path] = []
     for r in results:
-        if not r.get("run_dir"):
+        if not r.run_dir:
             continue
-        run = Path(r["run_dir"])
+        run = Path(r.run_dir)
         run = run if run.is_dir() else run.parent  # a checkpoint file names its run's folder
         png = run / LOSS_CURVE_FILE
         if png.is_file() and png not in seen:

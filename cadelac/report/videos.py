@@ -11,14 +11,13 @@ controllers on the scenario's showcase episode (the episode its figures show,
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from cadelac.errors import ConfigError
 from cadelac.io.paths import check_output_dir
-from cadelac.report.figures import scenario_key, showcase_episode
+from cadelac.report.figures import scenario_key, scenario_label, showcase_episode
 from cadelac.report.render import (
     RenderSettings,
     VideoResult,
@@ -27,6 +26,7 @@ from cadelac.report.render import (
     render_video,
     video_path,
 )
+from cadelac.results import EvalResults
 
 VIDEO_DIR = "videos"
 """Folder of an eval output directory that holds its rollout videos."""
@@ -60,7 +60,7 @@ class VideoPlan:
     embed_eval_videos: bool = True
     settings: RenderSettings = field(default_factory=RenderSettings)
 
-    def check(self, results: Sequence[Mapping[str, Any]]) -> None:
+    def check(self, results: Sequence[EvalResults]) -> None:
         """Refuse controllers or scenarios the results do not hold.
 
         Raises:
@@ -73,14 +73,14 @@ class VideoPlan:
                 "--side-by-side needs two or more different controllers, e.g. nominal,cadelac; "
                 f"got {','.join(self.side_by_side)}"
             )
-        ctrls = sorted({str(r["controller"]) for r in results})
+        ctrls = sorted({r.controller for r in results})
         for c in self.side_by_side:
             if c not in ctrls:
                 raise ConfigError(
                     f"--side-by-side: no results of controller {c!r}; compared: {', '.join(ctrls)}"
                 )
         if self.scenarios is not None:
-            known = sorted({str(r["scenario"]) for r in results})
+            known = sorted({r.scenario for r in results})
             for s in self.scenarios:
                 if s not in known:
                     raise ConfigError(f"no results of scenario {s!r}; compared: {', '.join(known)}")
@@ -95,23 +95,23 @@ def eval_videos(eval_dir: Path) -> list[Path]:
 
 
 def report_videos(
-    results: Sequence[Mapping[str, Any]], out_dir: Path, plan: VideoPlan
+    results: Sequence[EvalResults], out_dir: Path, plan: VideoPlan
 ) -> list[VideoFile]:
     """The page's videos: those of the eval directories and the side-by-side ones of
     ``plan``, rendered into ``out_dir``."""
     out: list[VideoFile] = []
-    by_scn: dict[str, list[Mapping[str, Any]]] = defaultdict(list)
+    by_scn: dict[str, list[EvalResults]] = defaultdict(list)
     for r in results:
         by_scn[scenario_key(r)].append(r)
     for scn, rs in sorted(by_scn.items()):
-        label = f"{rs[0]['scenario']} ({rs[0]['mode']})"
-        if plan.side_by_side and (plan.scenarios is None or rs[0]["scenario"] in plan.scenarios):
-            chosen = {str(r["controller"]): r for r in rs}
+        label = scenario_label(rs[0])
+        if plan.side_by_side and (plan.scenarios is None or rs[0].scenario in plan.scenarios):
+            chosen = {r.controller: r for r in rs if r.directory is not None}
             if all(c in chosen for c in plan.side_by_side):
                 pick = [chosen[c] for c in plan.side_by_side]
                 name = showcase_episode(pick)
                 if name is not None:
-                    tracks = [load_track(Path(r["_dir"]), name) for r in pick]
+                    tracks = [load_track(_directory(r), name) for r in pick]
                     target = out_dir / f"{scn}_{'_vs_'.join(plan.side_by_side)}.mp4"
                     res = render_video(tracks, target, plan.settings)
                     out.append(
@@ -124,10 +124,17 @@ def report_videos(
                         )
                     )
         if plan.embed_eval_videos:
-            for r in sorted(rs, key=lambda r: str(r["controller"])):
-                for p in eval_videos(Path(r["_dir"])):
-                    out.append(VideoFile(p, label, f"{r['controller']}, episode {p.stem}"))
+            for r in sorted(rs, key=lambda r: r.controller):
+                if r.directory is None:
+                    continue
+                for p in eval_videos(r.directory):
+                    out.append(VideoFile(p, label, f"{r.controller}, episode {p.stem}"))
     return out
+
+
+def _directory(r: EvalResults) -> Path:
+    assert r.directory is not None  # only results read from files are rendered
+    return r.directory
 
 
 def render_episodes(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -11,14 +12,12 @@ from cadelac.report.figures import _pca, colour, showcase_episode
 
 
 def _result(tmp_path: Path, controller: str, episodes: list[tuple[str, float, bool]]) -> Any:
+    """What the choice reads of an :class:`~cadelac.results.EvalResults`."""
     d = tmp_path / controller
     d.mkdir()
     (d / "episodes.h5").write_bytes(b"")  # only its presence counts here
-    return {
-        "controller": controller,
-        "_dir": str(d),
-        "episodes": [{"name": n, "payload_mass": m, "diverged": dv} for n, m, dv in episodes],
-    }
+    eps = [SimpleNamespace(name=n, payload_mass=m, diverged=dv) for n, m, dv in episodes]
+    return SimpleNamespace(controller=controller, directory=d, episodes=eps)
 
 
 def test_the_showcase_is_the_heaviest_episode_every_controller_finished(tmp_path: Path) -> None:
