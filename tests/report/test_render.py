@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes.util
+import shutil
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -128,7 +129,9 @@ def _renamed(ep: object) -> object:
 
 
 def test_cli_render_and_its_bad_input(pick_place_evals: dict[str, Path], tmp_path: Path) -> None:
-    d = pick_place_evals["lqr"]
+    # A copy: the default output goes into the eval directory, which other tests compare.
+    d = tmp_path / "lqr"
+    shutil.copytree(pick_place_evals["lqr"], d)
     r = runner.invoke(
         app,
         ["render", str(d), "--seconds", "0.5", "--width", "96", "--height", "64", "--fps", "10"],
@@ -136,6 +139,7 @@ def test_cli_render_and_its_bad_input(pick_place_evals: dict[str, Path], tmp_pat
     assert r.exit_code == 0, r.output
     assert (d / "videos" / "e001_t000.mp4").is_file()
     cases = [
+        ([str(tmp_path / "nothing")], "not a directory"),
         ([str(tmp_path)], "no episodes.h5"),
         ([str(d), "--episode", "e009_t000"], "no episode 'e009_t000'; logged: e001_t000"),
         ([str(d), "--out", str(d / "eval_results.json" / "v.mp4")], "is a file, not a directory"),
