@@ -7,13 +7,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cadelac.collect import CollectConfig, collect
-from cadelac.compare import compare
+from cadelac.compare import HTML_FILE, compare
+from cadelac.errors import CadelacError
 from cadelac.evaluate import EvalConfig, evaluate
+from cadelac.report.gl import probe_backend
+from cadelac.report.render import RenderSettings
+from cadelac.report.videos import VideoPlan
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.training import train_from_cli
 
 DEMO_CONTROLLERS = ("nominal", "ekf-paper", "ekf", "rls", "cadelac", "oracle")
 DEMO_SCENARIOS = ("chirp", "lemniscate", "pick-place")
+DEMO_VIDEO = (("nominal", "cadelac"), ("pick-place",))
+"""The demo's one video: nominal vs CaDeLaC side by side on the pick-and-place episode,
+where the payload changes four times (one video keeps ``make demo`` short)."""
+DEMO_VIDEO_FPS = 20
+"""Its frame rate: two 640x480 tiles per frame; 20 fps rather than the default 30 saves a
+third of the rendering time (``bench/bench_render.py --side-by-side --fps 20``)."""
 
 
 @dataclass
@@ -22,7 +32,9 @@ class DemoReport:
     dataset: Path
     run_dir: Path
     eval_dirs: list[Path] = field(default_factory=list)
-    report: Path | None = None
+    report: Path | None = None  # report.md
+    page: Path | None = None  # report.html, what to open
+    video_skipped: str | None = None  # why the demo has no video
 
 
 def run_demo(
@@ -39,7 +51,8 @@ def run_demo(
 ) -> DemoReport:
     """Collect into ``out/dataset.h5`` (reused unless ``force``), train ``preset`` into
     ``out/run`` (resumed if it exists), evaluate every demo controller on every demo scenario
-    into ``out/eval/`` and compare them into ``out/report/``."""
+    into ``out/eval/`` and compare them into ``out/report/`` (its page, ``report.html``, with
+    the side-by-side video of :data:`DEMO_VIDEO` when offscreen OpenGL works)."""
     out.mkdir(parents=True, exist_ok=True)
     dataset = out / "dataset.h5"
     rep = DemoReport(out=out, dataset=dataset, run_dir=out / "run")
@@ -72,5 +85,21 @@ def run_demo(
             log(f"      {scn:<11} {c:<8} EE RMSE {1e3 * a.ee_rmse:7.2f} mm, diverged {a.diverged}")
             rep.eval_dirs.append(d)
     log("[4/4] compare")
-    _, rep.report = compare(rep.eval_dirs, out / "report")
+    plan = VideoPlan()
+    pair, scenarios = DEMO_VIDEO
+    if set(pair) <= set(DEMO_CONTROLLERS) and set(scenarios) <= set(DEMO_SCENARIOS):
+        try:
+            probe_backend()
+            plan = VideoPlan(
+                side_by_side=pair,
+                scenarios=scenarios,
+                settings=RenderSettings(fps=DEMO_VIDEO_FPS),
+            )
+        except CadelacError as exc:
+            # Without offscreen OpenGL the report is still worth having: say why it has
+            # no video.
+            rep.video_skipped = str(exc)
+            log(f"      no video: {exc}")
+    _, rep.report = compare(rep.eval_dirs, out / "report", videos=plan)
+    rep.page = rep.report.parent / HTML_FILE
     return rep
