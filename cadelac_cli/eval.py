@@ -17,6 +17,9 @@ from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.executors import DEFAULT_EXECUTOR
 from cadelac.io.paths import check_output_dir
+from cadelac.report.gl import probe_backend
+from cadelac.report.render import RenderSettings
+from cadelac.report.videos import render_episodes
 from cadelac.results import EvalResults
 from cadelac.scenarios import ScenarioConfig, default_mode
 from cadelac.sim.world import SimConfig
@@ -30,6 +33,8 @@ from cadelac_cli.common import (
     config_layers,
     console,
 )
+
+MAX_VIDEOS = 1000
 
 
 def results_table(results: EvalResults) -> Table:
@@ -136,6 +141,12 @@ def eval_command(
         ),
     ] = None,
     world: Annotated[str, typer.Option(help=WORLD_HELP)] = "realistic",
+    video: Annotated[
+        int,
+        typer.Option(
+            help="Also render the first N episodes into OUT/videos/ (MP4; 0: none).",
+        ),
+    ] = 0,
 ) -> None:
     """Evaluate a controller in closed loop; write eval_results.json, metrics.csv, episodes.h5."""
     with cli_errors():
@@ -162,6 +173,10 @@ def eval_command(
         if workers is None and executor == "process":
             workers = 1  # eval's default: one process (collect's is every core)
         runner = cli_executor(executor, workers, ray_address)
+        if not 0 <= video <= MAX_VIDEOS:
+            raise ConfigError(f"--video must be >= 0 and <= {MAX_VIDEOS} episodes, got {video}")
+        if video:
+            probe_backend()  # before the evaluation runs, not after
         progress = Progress(
             TextColumn(f"[bold]eval {controller}/{scenario}"),
             BarColumn(),
@@ -188,6 +203,13 @@ def eval_command(
         console.print(results_table(result.results))
         console.print(timing_table(result.results))
         console.print(f"results in [bold]{out_dir}[/]", soft_wrap=True)
+        if video:
+            render_episodes(
+                out_dir,
+                video,
+                RenderSettings(),
+                on_video=lambda v: console.print(f"video: [bold]{v.path}[/]", soft_wrap=True),
+            )
 
 
 def register(app: typer.Typer) -> None:

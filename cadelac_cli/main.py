@@ -44,6 +44,7 @@ def _register() -> None:
         "eval",
         "compare",
         "benchmark",
+        "render",
         "deploy",
         "sim_server",
         "demo",
