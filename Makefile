@@ -5,8 +5,9 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+RAY_STAMP := $(VENV)/.ray-installed
 
-.PHONY: render-deps browser-deps bench-render setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy install-robot test-hardware clean
+.PHONY: render-deps browser-deps bench-render setup demo test test-all lint format typecheck bench bench-collect bench-train bench-mpc bench-sensitivity bench-deploy bench-executors install-robot install-ray test-hardware clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -16,6 +17,13 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# The Ray executor's extra: the tests run the process pool against a local Ray instance.
+$(RAY_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[ray]'
+	touch $(RAY_STAMP)
+
+install-ray: $(RAY_STAMP)
 
 # System libraries, installed with apt-get (as root) only when missing: Mesa's EGL for the
 # offscreen rendering of rollout videos, Debian's Chromium for the report's browser test.
@@ -41,10 +49,10 @@ demo: $(STAMP) render-deps
 	$(BIN)/cadelac demo
 
 # CADELAC_REQUIRE_BROWSER: the report's Chromium test fails, not skips, without the browser.
-test: $(STAMP) render-deps browser-deps
+test: $(RAY_STAMP) render-deps browser-deps
 	CADELAC_REQUIRE_ROBOT=1 CADELAC_REQUIRE_BROWSER=1 $(BIN)/python -m pytest -n 2 -q
 
-test-all: $(STAMP) render-deps browser-deps
+test-all: $(RAY_STAMP) render-deps browser-deps
 	CADELAC_REQUIRE_BROWSER=1 $(BIN)/python -m pytest -n 2 -q -m ''
 
 lint: $(STAMP)
@@ -82,6 +90,9 @@ bench-render: $(STAMP) render-deps
 
 bench-deploy: $(STAMP)
 	$(BIN)/python bench/bench_deploy.py
+
+bench-executors: $(RAY_STAMP)
+	$(BIN)/python bench/bench_executors.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .import_linter_cache

@@ -38,7 +38,17 @@ def _register() -> None:
     # Each command module exposes a function ``register(app)`` that adds its command.
     import importlib
 
-    for name in ("collect", "train", "eval", "compare", "render", "deploy", "sim_server", "demo"):
+    for name in (
+        "collect",
+        "train",
+        "eval",
+        "compare",
+        "benchmark",
+        "render",
+        "deploy",
+        "sim_server",
+        "demo",
+    ):
         importlib.import_module(f"cadelac_cli.{name}").register(app)
 
 
