@@ -259,8 +259,14 @@ def build_tables(results: Sequence[EvalResults]) -> dict[str, list[Table]]:
         names = common_subset({c: r.episodes for c, r in ctrls.items()})
         n_max = max(len(r.episodes) for r in ctrls.values())
         subset = {c: select(r.episodes, names) for c, r in ctrls.items()} if names else {}
+        # One common episode has no spread to resample: its values are shown, without an
+        # interval, and none is marked best (a zero-width "interval" would separate any two).
+        single = len(names) == 1
         note = (
-            f"common subset: {len(names)} of {n_max} episodes (none of the {len(ctrls)} "
+            f"common subset: 1 of {n_max} episodes (none of the {len(ctrls)} controllers "
+            "diverged in it): that episode's values, no interval, nothing marked best"
+            if single
+            else f"common subset: {len(names)} of {n_max} episodes (none of the {len(ctrls)} "
             f"controllers diverged in them); {_INTERVAL_NOTE}"
             if names
             else "no episode that every controller finished: means over each controller's "
@@ -335,6 +341,11 @@ def build_tables(results: Sequence[EvalResults]) -> dict[str, list[Table]]:
         if not names:
             for t in tabs:
                 t.excluded = set(ctrls)  # nothing is comparable
+        if single:
+            for t in tabs[1:4]:
+                t.low.clear()
+                t.high.clear()
+                t.excluded = set(ctrls)
         if "nominal" in ctrls:
             ee = Table(
                 "end-effector RMSE and reduction vs nominal MPC",
@@ -359,7 +370,10 @@ def build_tables(results: Sequence[EvalResults]) -> dict[str, list[Table]]:
                 else:
                     a, b = r.aggregate.ee_rmse, ctrls["nominal"].aggregate.ee_rmse
                     ee.rows[c] = [1e3 * a, 100.0 * (1.0 - a / b) if b > 0 else 0.0]
-            if not names:
+            if single:
+                ee.low.clear()
+                ee.high.clear()
+            if not names or single:
                 ee.excluded = set(ctrls)
             tabs.append(ee)
         out[scn] = tabs
