@@ -17,6 +17,7 @@ from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.executors import DEFAULT_EXECUTOR
 from cadelac.io.paths import check_output_dir
+from cadelac.io.rundir import trained_robot
 from cadelac.report.gl import probe_backend
 from cadelac.report.render import RenderSettings
 from cadelac.report.videos import render_episodes
@@ -96,6 +97,14 @@ def eval_command(
     run: Annotated[
         Path | None, typer.Option("--run", help="Trained run directory (cadelac).")
     ] = None,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            help="Arm to simulate: panda or fr3 [default: the arm --run was trained for, "
+            "else panda].",
+        ),
+    ] = None,
     scenario: Annotated[str, typer.Option(help="chirp, lemniscate, pick-place, swing.")] = "chirp",
     envs: Annotated[int, typer.Option(help="Payload environments.")] = 30,
     trajs: Annotated[int, typer.Option(help="Trajectories per environment.")] = 20,
@@ -159,8 +168,12 @@ def eval_command(
             raise ConfigError("give MPC settings with --mpc KEY=VALUE, not --option mpc...")
         options = ({"mpc": settings} if settings else {}) | policy_options
         mode = mode or default_mode(scenario)
+        if robot is None:
+            # The arm the run was trained for, else the Panda (the paper's arm).
+            robot = (trained_robot(run) if run is not None and run.is_dir() else None) or "panda"
         cfg = EvalConfig(
             controller=controller,
+            robot=robot,
             scenario=scenario,
             run_dir=str(run) if run else None,
             mode=mode,

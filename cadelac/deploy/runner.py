@@ -52,6 +52,7 @@ from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import DatasetAttrs, write_log
 from cadelac.io.atomic import write_text_atomic
 from cadelac.io.paths import check_output_dir
+from cadelac.io.rundir import trained_robot
 from cadelac.policies import check_option_names, check_policy_options, policy_class
 from cadelac.results import (
     RESULTS_FILE,
@@ -69,7 +70,6 @@ from cadelac.robot.payload import NO_PAYLOAD, Payload
 from cadelac.sim.world import SimConfig, World
 
 SUMMARY_FILE = "deploy_summary.json"
-_ROBOT_KEYS = ("robot", "data.robot", "dataset.robot", "model.robot", "extra.robot")
 
 
 class DeployAborted(CadelacError):
@@ -238,37 +238,6 @@ def resolve_arm(config: DeployConfig) -> str:
         if found:
             return found
     return config.trained_on or "panda"
-
-
-def _lookup(d: Mapping[str, Any], dotted: str) -> Any:
-    cur: Any = d
-    for part in dotted.split("."):
-        if not isinstance(cur, Mapping) or part not in cur:
-            return None
-        cur = cur[part]
-    return cur
-
-
-def trained_robot(run_dir: Path) -> str | None:
-    """The arm a run was trained for, from its config or meta (or its dataset's attrs)."""
-    from cadelac.io.rundir import RunDir
-
-    run = RunDir.open(run_dir)
-    sources: list[Mapping[str, Any]] = [run.stored_config(), run.meta()]
-    for src in sources:
-        for key in _ROBOT_KEYS:
-            v = _lookup(src, key)
-            if isinstance(v, str) and v:
-                return v
-    for src in sources:
-        for key in ("data", "dataset", "data_path", "extra.dataset", "extra.data"):
-            v = _lookup(src, key)
-            if isinstance(v, str) and v.endswith(".h5") and Path(v).is_file():
-                from cadelac.io import open_dataset
-
-                with open_dataset(v) as ds:
-                    return ds.attrs.robot
-    return None
 
 
 def check_run_robot(config: DeployConfig, arm: str) -> str | None:

@@ -313,8 +313,14 @@ def _check_run_dir(config: EvalConfig) -> tuple[str | None, bytes | None]:
         return None, None
     p = Path(config.run_dir)
     if p.is_dir():
-        from cadelac.io.rundir import RunDir
+        from cadelac.io.rundir import RunDir, trained_robot
 
+        arm = trained_robot(p)
+        if arm is not None and arm != config.robot:
+            raise RunDirError(
+                f"{p} was trained for the '{arm}' arm; evaluating it on '{config.robot}' would "
+                f"mix two arms' models (pass --robot {arm})"
+            )
         p = RunDir.open(p).checkpoint_path("best")
     if not p.is_file():
         return None, None

@@ -723,3 +723,40 @@ class RunDir:
         if not isinstance(state, dict):
             raise RunDirError(f"checkpoint {p} holds a {type(state).__name__}, expected a dict")
         return state
+
+
+_ROBOT_KEYS = ("robot", "data.robot", "dataset.robot", "model.robot", "extra.robot")
+
+
+def _lookup(d: Mapping[str, Any], dotted: str) -> Any:
+    cur: Any = d
+    for part in dotted.split("."):
+        if not isinstance(cur, Mapping) or part not in cur:
+            return None
+        cur = cur[part]
+    return cur
+
+
+def trained_robot(run_dir: Path) -> str | None:
+    """The arm a run was trained for, from its config or meta (or its dataset's attrs);
+    None when the run records none.
+
+    Raises:
+        RunDirError: ``run_dir`` is not a readable run directory.
+    """
+    run = RunDir.open(run_dir)
+    sources: list[Mapping[str, Any]] = [run.stored_config(), run.meta()]
+    for src in sources:
+        for key in _ROBOT_KEYS:
+            v = _lookup(src, key)
+            if isinstance(v, str) and v:
+                return v
+    for src in sources:
+        for key in ("data", "dataset", "data_path", "extra.dataset", "extra.data"):
+            v = _lookup(src, key)
+            if isinstance(v, str) and v.endswith(".h5") and Path(v).is_file():
+                from cadelac.io.reader import open_dataset
+
+                with open_dataset(v) as ds:
+                    return ds.attrs.robot
+    return None

@@ -164,3 +164,21 @@ def test_eval_config_file_keys_are_checked(tmp_path: Path) -> None:
     r = invoke("--controller", "nominal", *TINY, "--config", str(cfg), "--out", str(tmp_path / "o"))
     # Keys other than mpc are the policy's options, checked against what it declares.
     assert r.exit_code == 2 and "unknown --option 'scenario' for nominal; valid: mpc" in r.output
+
+
+def test_a_run_is_evaluated_on_the_arm_it_was_trained_for(tmp_path: Path) -> None:
+    """Without --robot, eval simulates the run's arm; --robot naming another arm is refused
+    in one line before anything runs (a Panda model on the FR3 would mix two arms)."""
+    pytest.importorskip("franky_sim", reason="the FR3 URDF ships with franky-sim")
+    from cadelac.io.rundir import RunDir
+
+    run = tmp_path / "fr3_run"
+    RunDir.create(run, {"epochs": 1}, seed=0, extra={"robot": "fr3"})
+    base = ["eval", "--controller", "cadelac", "--run", str(run), "--envs", "1", "--trajs", "1"]
+    r = runner.invoke(app, [*base, "--robot", "panda", "--out", str(tmp_path / "a")])
+    assert r.exit_code == 2, r.output
+    assert "trained for the 'fr3' arm" in r.output and "--robot fr3" in r.output
+    assert not (tmp_path / "a").exists()
+    # Its own arm passes the check (and stops later: this run has no checkpoint).
+    r = runner.invoke(app, [*base, "--out", str(tmp_path / "b")])
+    assert r.exit_code == 2 and "trained for the" not in r.output, r.output

@@ -140,7 +140,7 @@ def fr3_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from cadelac.collect import CollectConfig, collect
     from cadelac.control.lqr import LQRConfig
     from cadelac.deploy.feedforward import PolicySpec, build_policy
-    from cadelac.deploy.runner import trained_robot
+    from cadelac.io.rundir import trained_robot
     from cadelac.training import train_from_cli
 
     root = tmp_path_factory.mktemp("fr3_run")
