@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from pathlib import Path
 from typing import Annotated, Any
@@ -12,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from cadelac.config import from_mapping, merge, parse_sets, to_plain
-from cadelac.errors import ConfigError
+from cadelac.errors import ConfigError, RunDirError
 from cadelac.evaluate import EvalConfig, evaluate
 from cadelac.evaluate.seeds import check_eval_seed
 from cadelac.executors import DEFAULT_EXECUTOR
@@ -169,8 +170,13 @@ def eval_command(
         options = ({"mpc": settings} if settings else {}) | policy_options
         mode = mode or default_mode(scenario)
         if robot is None:
-            # The arm the run was trained for, else the Panda (the paper's arm).
-            robot = (trained_robot(run) if run is not None and run.is_dir() else None) or "panda"
+            # The arm the run was trained for, else the Panda (the paper's arm); a directory
+            # that is no readable run is reported by the checks that need it, not here.
+            found = None
+            if run is not None and run.is_dir():
+                with contextlib.suppress(RunDirError):
+                    found = trained_robot(run)
+            robot = found or "panda"
         cfg = EvalConfig(
             controller=controller,
             robot=robot,
