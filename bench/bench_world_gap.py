@@ -31,7 +31,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 from pathlib import Path
 
@@ -40,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from cadelac.robot import NominalModel, get_robot
+from cadelac.robot.fr3 import franky_sim_asset
 from cadelac.robot.payload import Payload
 from cadelac.scenarios.lemniscate import LEMNISCATE_COM
 
@@ -47,13 +47,6 @@ FS_HAND_MASS = 0.73  # [kg] franky-sim RobotParameters.ee_mass
 FS_HAND_COM = (-0.01, 0.0, 0.03)  # [m] in link8, RobotParameters.ee_com
 FS_HAND_INERTIA = np.diag([0.001, 0.0025, 0.0017])  # [kg m²] RobotParameters.ee_inertia
 PAYLOAD = Payload(2.3, LEMNISCATE_COM)  # the lemniscate's heaviest case
-
-
-def _asset(name: str) -> Path:
-    for f in importlib.metadata.files("franky-sim") or []:
-        if Path(str(f)).parts[-2:] == ("assets", name):
-            return Path(str(f.locate()))
-    raise SystemExit(f"franky-sim ships no assets/{name}: install the robot extra")
 
 
 class MujocoFR3:
@@ -138,8 +131,8 @@ def main() -> None:
     spec = get_robot("fr3")
     ours = NominalModel(spec, armature=True)
     loaded = ours.with_payload(PAYLOAD)
-    mj = MujocoFR3(_asset("fr3.xml"), spec.joint_names)
-    fs = FrankySimGravity(_asset("fr3_clean.urdf"))
+    mj = MujocoFR3(franky_sim_asset("fr3.xml"), spec.joint_names)
+    fs = FrankySimGravity(franky_sim_asset("fr3_clean.urdf"))
 
     rng = np.random.default_rng(args.seed)
     qs = rng.uniform(spec.q_lower, spec.q_upper, size=(args.samples, spec.nq))

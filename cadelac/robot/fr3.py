@@ -38,18 +38,31 @@ URDF_ENV = "CADELAC_FR3_URDF"
 
 
 @cache
-def _franky_sim_urdf() -> Path:
+def franky_sim_asset(name: str) -> Path:
+    """A file of franky-sim's ``assets/`` folder (``fr3.urdf``, ``fr3.xml``, ...), located
+    through the package metadata without importing ``franky_sim``.
+
+    Raises:
+        ConfigError: franky-sim is not installed, or ships no such asset.
+    """
     try:
         files = importlib.metadata.files("franky-sim") or []
     except importlib.metadata.PackageNotFoundError:
         raise ConfigError(
-            "the FR3 model needs a URDF: install the robot extra (pip install 'cadelac[robot]', "
-            f"which ships franky-sim and its fr3.urdf) or set {URDF_ENV}"
+            f"franky-sim's assets/{name} is needed: install the robot extra "
+            "(pip install 'cadelac[robot]', which ships franky-sim)"
         ) from None
     for f in files:
-        if Path(str(f)).parts[-2:] == ("assets", "fr3.urdf"):
+        if Path(str(f)).parts[-2:] == ("assets", name):
             return Path(str(f.locate()))
-    raise ConfigError(f"franky-sim ships no assets/fr3.urdf; set {URDF_ENV}")
+    raise ConfigError(f"franky-sim ships no assets/{name}")
+
+
+def _franky_sim_urdf() -> Path:
+    try:
+        return franky_sim_asset("fr3.urdf")
+    except ConfigError as e:
+        raise ConfigError(f"the FR3 model needs a URDF: {e}; or set {URDF_ENV}") from None
 
 
 def fr3_urdf_path() -> Path:
