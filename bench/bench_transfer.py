@@ -37,9 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -47,6 +45,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from cadelac.deploy.sim_server import free_loopback_address
 
 CONTROLLERS = ("nominal", "ekf", "rls", "cadelac")
 NEEDS_RUN = {"cadelac"}
@@ -76,33 +76,11 @@ def cases() -> dict[str, Case]:
     return out
 
 
-def _bindable(host: str, port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def free_address() -> tuple[str, int]:
-    """A loopback address with libfranka's ports free, and a free control port on it."""
-    rng = random.Random()
-    for _ in range(200):
-        host = f"127.{rng.randint(20, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
-        if _bindable(host, 1337) and _bindable(host, 1338):
-            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-                s.bind((host, 0))
-                return host, int(s.getsockname()[1])
-    raise RuntimeError("no free loopback address")
-
-
 class SimServerProcess:
     """``cadelac sim-server`` in its own process group; its output goes to ``log``."""
 
     def __init__(self, case: Case, log: Path) -> None:
-        self.host, self.port = free_address()
+        self.host, self.port = free_loopback_address()
         com = [str(c) for c in case.payload_com]
         cmd = [sys.executable, "-m", "cadelac_cli.main", "sim-server"]
         cmd += ["--host", self.host, "--port", str(self.port)]

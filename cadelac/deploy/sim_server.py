@@ -55,6 +55,7 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import queue
+import random
 import socket
 import socketserver
 import threading
@@ -81,6 +82,38 @@ HAND_BODY = "robot0_hand"  # franky-sim prefixes robot i's names with "robot{i}_
 DEFAULT_RADIUS = 0.04  # [m]: a 3 kg steel ball is 0.045 m in radius
 APPLY_TIMEOUT_S = 2.0  # [s]: how long a request waits for the simulator to take it
 SPHERE_INERTIA = 0.4  # I = (2/5) m r² for a solid sphere
+
+
+LIBFRANKA_PORTS = (1337, 1338)
+"""The robot's command and state ports, fixed by libfranka (so one server per host)."""
+
+
+def port_free(host: str, port: int) -> bool:
+    """Whether a TCP socket can bind ``host:port`` now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_loopback_address(attempts: int = 200) -> tuple[str, int]:
+    """A loopback host in 127.0.0.0/8 whose libfranka ports are free, and a free control port
+    on it: several servers (or other jobs holding 127.0.0.1) can run side by side.
+
+    Raises:
+        SimServerError: no such host among ``attempts`` random ones.
+    """
+    rng = random.Random()
+    for _ in range(attempts):
+        host = f"127.{rng.randint(20, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        if all(port_free(host, p) for p in LIBFRANKA_PORTS):
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                s.bind((host, 0))
+                return host, int(s.getsockname()[1])
+    raise SimServerError("no loopback address with libfranka's ports 1337/1338 free")
 
 
 class SimServerError(CadelacError):

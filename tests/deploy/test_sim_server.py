@@ -28,7 +28,6 @@ import contextlib
 import importlib.util
 import json
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -41,6 +40,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+
+from cadelac.deploy.sim_server import free_loopback_address, port_free
 
 CASES = Path(__file__).with_name("franky_sim_cases.py")
 FRICTION_LOSS = np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])  # [N·m], fr3.xml
@@ -57,32 +58,6 @@ def _require_robot() -> None:
     pytest.skip(why)
 
 
-def _bindable(host: str, port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def _free_host() -> str:
-    """A loopback address whose libfranka ports are free (other jobs may hold 127.0.0.1)."""
-    rng = random.Random()
-    for _ in range(200):
-        host = f"127.{rng.randint(20, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
-        if _bindable(host, 1337) and _bindable(host, 1338):
-            return host
-    raise RuntimeError("no free loopback address for franky-sim")
-
-
-def _free_port(host: str) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 class _Server:
     def __init__(self, proc: subprocess.Popen[str], host: str, port: int, lines: list[str]):
         self.proc, self.host, self.port, self.lines = proc, host, port, lines
@@ -95,8 +70,7 @@ class _Server:
 @contextlib.contextmanager
 def sim_server(*args: str, timeout: float = 120.0) -> Iterator[_Server]:
     """``cadelac sim-server`` in its own process group on a free loopback address."""
-    host = _free_host()
-    port = _free_port(host)
+    host, port = free_loopback_address()
     cmd = [sys.executable, "-m", "cadelac_cli.main", "sim-server"]
     cmd += ["--host", host, "--port", str(port), *args]
     proc = subprocess.Popen(
@@ -261,8 +235,8 @@ def test_control_channel_changes_the_mass_in_place() -> None:
     from cadelac.deploy.sim_server import SimServer, SimServerConfig
     from cadelac.robot.payload import Payload
 
-    host = _free_host()
-    server = SimServer(SimServerConfig(host=host, port=_free_port(host), payload_mass=0.3))
+    host, port = free_loopback_address()
+    server = SimServer(SimServerConfig(host=host, port=port, payload_mass=0.3))
     server.start()
     stop = threading.Event()
     stepper = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
@@ -299,7 +273,7 @@ def test_control_channel_changes_the_mass_in_place() -> None:
         stop.set()
         stepper.join(5)
         server.close()
-    assert _bindable(host, 1337) and _bindable(host, server.config.port)
+    assert port_free(host, 1337) and port_free(host, server.config.port)
 
 
 @pytest.mark.parametrize(
@@ -322,7 +296,7 @@ def test_bad_input_exits_2(args: list[str], needle: str) -> None:
 
     from cadelac_cli.main import app
 
-    host = _free_host()
+    host, control_port = free_loopback_address()
     with contextlib.ExitStack() as stack:
         if args == ["port-in-use"]:
             held = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
@@ -333,7 +307,7 @@ def test_bad_input_exits_2(args: list[str], needle: str) -> None:
             held = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
             held.bind((host, 1337))
             held.listen(1)
-            args = ["--port", str(_free_port(host))]
+            args = ["--port", str(control_port)]
         if "--host" not in args:
             args = ["--host", host, *args]
         result = CliRunner().invoke(app, ["sim-server", *args])
@@ -364,8 +338,8 @@ def test_launcher_starts_and_stops_cleanly(sig: signal.Signals) -> None:
         assert rc == 0, "".join(srv.lines)
         assert _group_gone(srv.proc.pid)  # nothing of its process group outlives it
         assert any(ln.startswith("sim-server stopped") for ln in srv.lines)
-        assert _bindable(srv.host, 1337) and _bindable(srv.host, 1338)
-        assert _bindable(srv.host, srv.port)
+        assert port_free(srv.host, 1337) and port_free(srv.host, 1338)
+        assert port_free(srv.host, srv.port)
 
 
 # --------------------------------------------------------------------------- deploys
