@@ -82,6 +82,17 @@ class TrainConfig:
             3 are nearly coaxial h_n is an order of magnitude smaller than elsewhere;
             learned inertia along n then outweighs the true one several times over and the
             50 Hz MPC oscillates and can diverge on joints 1/3. 0 disables.
+        context_lead: the largest lead ``D`` [samples] between the end of the encoder's
+            history and the sample whose residual the model is fitted to: each window and
+            epoch draws its lead ``d`` uniformly from ``0 .. D``, so the fit is
+            ``tau~(q_k, qd_k, qdd_k, z(history ending at k - d))`` against ``tau_res_k``.
+            0 (the default) is the paper's loss, ``d = 0``. Why: the MPC holds ``z`` over
+            its horizon (12 steps), and a context that only has to explain the step right
+            after its window can carry the latest residual itself, the payload's inertial
+            torque ``ΔH qdd`` included, instead of the payload (``bench/bench_inertia.py``
+            measures the share of ``ΔH`` the learned ``H~`` keeps). A lead makes ``z`` hold
+            for ``D`` samples, so what changes along the motion must come from ``H~``,
+            ``c~`` and ``g~``. Validation always uses ``d = 0``.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -100,6 +111,7 @@ class TrainConfig:
     max_train_windows: int = bounded(0, ge=0)
     inertia_penalty: float = bounded(1e-3, ge=0.0, le=1e6)
     self_motion_penalty: float = bounded(1.0, ge=0.0, le=1e6)
+    context_lead: int = bounded(0, ge=0, le=100_000)
     compile: str = "auto"
 
     def __post_init__(self) -> None:

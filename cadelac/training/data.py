@@ -4,6 +4,11 @@ Sample k of an episode is usable when the n_h samples before it lie in the same 
 (k >= n_h): its history is rows ``k - n_h .. k - 1`` of ``[q, qd, tau_res]``, the controller's
 view at step k (Algorithm 2). Windows never cross an episode boundary. Arrays live on the
 training device once; a batch is an index gather, so no data loader is needed.
+
+With a *lead* ``d`` the history of target k ends ``d`` samples earlier, rows
+``k - d - n_h .. k - d - 1``: the context the MPC holds over its horizon, seen from a later
+step (:attr:`~cadelac.training.config.TrainConfig.context_lead`). The lead is clipped so that
+the history stays in the target's episode.
 """
 
 from __future__ import annotations
@@ -41,32 +46,58 @@ class WindowSet:
         qdd: (N, nq).
         targets: (k,) int64 rows that have a full history in their episode.
         n_history: history length n_h.
+        starts: (N,) int64, the first row of each row's episode; default: one episode.
     """
 
-    def __init__(self, features: Tensor, qdd: Tensor, targets: Tensor, n_history: int) -> None:
+    def __init__(
+        self,
+        features: Tensor,
+        qdd: Tensor,
+        targets: Tensor,
+        n_history: int,
+        starts: Tensor | None = None,
+    ) -> None:
         self.features, self.qdd, self.targets = features, qdd, targets
         self.n_history = n_history
         self.nq = qdd.shape[1]
+        self.starts = (
+            torch.zeros(features.shape[0], dtype=torch.int64, device=features.device)
+            if starts is None
+            else starts
+        )
 
     def __len__(self) -> int:
         return int(self.targets.numel())
 
     def to(self, device: torch.device) -> WindowSet:
         return WindowSet(
-            self.features.to(device), self.qdd.to(device), self.targets.to(device), self.n_history
+            self.features.to(device),
+            self.qdd.to(device),
+            self.targets.to(device),
+            self.n_history,
+            self.starts.to(device),
         )
 
     def subset(self, n: int) -> WindowSet:
         """The first ``n`` windows (deterministic)."""
-        return WindowSet(self.features, self.qdd, self.targets[:n], self.n_history)
+        return WindowSet(self.features, self.qdd, self.targets[:n], self.n_history, self.starts)
 
-    def batch(self, rows: Tensor, measured: Tensor | None = None) -> WindowBatch:
+    def max_lead(self, rows: Tensor) -> Tensor:
+        """The largest lead each target row allows (B,): its history must start in its
+        episode, ``rows - lead - n_h >= starts[rows]``."""
+        return rows - self.n_history - self.starts.index_select(0, rows)
+
+    def batch(
+        self, rows: Tensor, measured: Tensor | None = None, lead: Tensor | None = None
+    ) -> WindowBatch:
         """Gather the windows whose *target rows* are ``rows`` (B,).
 
         Args:
             measured: rows ``[q, qd, tau_res]`` to take the history and the DeLaN's q, qd
                 from (a noisy copy of ``features``, :meth:`NoiseAugmenter.noisy_features`);
                 default ``features``. The target always comes from ``features``.
+            lead: (B,) samples by which each history ends before its target (see the module
+                docstring), clipped to :meth:`max_lead`; default 0.
         """
         nq, n_h = self.nq, self.n_history
         table = self.features if measured is None else measured
@@ -76,7 +107,10 @@ class WindowSet:
             (table.shape[0] - n_h + 1, n_h, table.shape[1]),
             (table.stride(0), table.stride(0), table.stride(1)),
         )
-        history = windows.index_select(0, rows - n_h)
+        first = rows - n_h
+        if lead is not None:
+            first = first - torch.minimum(lead, self.max_lead(rows))
+        history = windows.index_select(0, first)
         now = table.index_select(0, rows)
         return WindowBatch(
             history,
@@ -121,7 +155,9 @@ def _windows(
         if e - s > n_history
     ]
     targets = torch.from_numpy(np.concatenate(parts) if parts else np.empty(0, dtype=np.int64))
-    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history)
+    lengths = np.diff(ep.offsets)
+    starts = torch.from_numpy(np.repeat(np.asarray(ep.offsets[:-1], dtype=np.int64), lengths))
+    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history, starts)
 
 
 def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) -> TrainingData:

@@ -232,9 +232,12 @@ def _open_run(
             )
         return RunDir.create(run, config.to_dict(), seed=config.seed, extra=extra), None
     rd = RunDir.open(run)
-    differ = [
-        k for k in diff_configs(rd.stored_config(), config.to_dict()) if k not in RESUMABLE_KEYS
-    ]
+    stored = rd.stored_config()
+    # Keys added to TrainConfig since the run was stored take their defaults; a stored
+    # config that no longer validates is compared as it is (the difference is named below).
+    with contextlib.suppress(ConfigError):
+        stored = TrainConfig.from_dict(stored).to_dict()
+    differ = [k for k in diff_configs(stored, config.to_dict()) if k not in RESUMABLE_KEYS]
     if differ:
         raise ConfigError(
             f"cannot resume {run}: the config differs from the stored one in {', '.join(differ)} "
@@ -370,10 +373,11 @@ def _train(
             samples = 0
             for b in range(first, n_batches):
                 noise_gen.manual_seed(stream_seed(config.seed, epoch, b))
-                batch = augment(train_set.batch(rows_all[b * B : (b + 1) * B], measured), noise_gen)
+                rows = rows_all[b * B : (b + 1) * B]
+                lead = _draw_lead(config, epoch, b, rows)
+                batch = augment(train_set.batch(rows, measured, lead), noise_gen)
                 opt.zero_grad(set_to_none=True)
                 z = model.encode(batch.history)
-                rows = rows_all[b * B : (b + 1) * B]
                 terms = loss_fn.terms(
                     model.delan,
                     batch.q,
@@ -461,6 +465,21 @@ def _train(
                     f"interrupted after epoch {epoch + 1}; checkpoint saved, continue with --resume"
                 )
     return _finish(rd, model, data, val_set, config, device, rates)
+
+
+def _draw_lead(config: TrainConfig, epoch: int, batch: int, rows: Tensor) -> Tensor | None:
+    """Each window's lead ``d ~ U{0 .. context_lead}`` (B,), or None without a lead. Drawn
+    from its own seeded stream (not the noise's), so a run without a lead draws exactly the
+    noise it always did, and a resumed run the leads an uninterrupted one would."""
+    if config.context_lead == 0:
+        return None
+    gen = torch.Generator().manual_seed(stream_seed(config.seed, epoch, batch) ^ _LEAD_STREAM)
+    lead = torch.randint(0, config.context_lead + 1, (rows.shape[0],), generator=gen)
+    return lead.to(rows.device)
+
+
+#: Distinguishes the lead's stream from the noise's for the same (seed, epoch, batch).
+_LEAD_STREAM = 0x5DEECE66D
 
 
 def _kept_checkpoint(rd: RunDir) -> str:

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 import cadelac.benchmark.cells as cells_module
 from cadelac.benchmark import expand, load_spec, parse_spec
@@ -131,3 +132,13 @@ def test_the_paper_spec_runs_the_evaluations_of_bench_realistic(
 def test_the_shipped_specs_load() -> None:
     for path in sorted((ROOT / "bench" / "specs").glob("*.yaml")):
         assert load_spec(path).controllers, path
+
+
+def test_the_paper_literal_spec_evaluates_in_the_paper_literal_configs_mpc_form() -> None:
+    """bench/specs/paper-literal.yaml's one MPC setting is the `eval` section of the shipped
+    `--config paper-literal`, so the benchmark and `cadelac eval --config paper-literal`
+    run the same MPC."""
+    spec = load_spec(ROOT / "bench" / "specs" / "paper-literal.yaml")
+    shipped = yaml.safe_load((ROOT / "cadelac" / "configs" / "paper-literal.yaml").read_text())
+    assert spec.settings == {"paper": shipped["eval"]["mpc"]}
+    assert {c.controller for c in spec.controllers} >= {"nominal", "ekf-paper", "oracle", "cadelac"}

@@ -122,6 +122,53 @@ def test_history_windows_are_the_samples_before_and_stay_in_episodes(dataset: Pa
     assert data.val_envs == (3,) and 0 in data.train_envs
 
 
+def test_a_lead_ends_the_history_earlier_and_never_leaves_the_episode(dataset: Path) -> None:
+    ws = load_training_data(dataset, nq=7, n_history=5).train
+    rows = ws.targets
+    assert torch.equal(ws.batch(rows, lead=torch.zeros_like(rows)).history, ws.batch(rows).history)
+    lead = torch.full_like(rows, 3)
+    b = ws.batch(rows, lead=lead)
+    # Episodes are T rows long and start at multiples of T: the allowed lead is k mod T - n_h.
+    allowed = torch.minimum(lead, rows % T - 5)
+    assert torch.equal(ws.max_lead(rows), rows % T - 5)
+    torch.testing.assert_close(b.history[:, -1], ws.features[rows - 1 - allowed])
+    torch.testing.assert_close(b.history[:, 0], ws.features[rows - 5 - allowed])
+    # The target and the DeLaN's inputs stay at the target row.
+    torch.testing.assert_close(b.q, ws.features[rows, :7])
+    torch.testing.assert_close(b.tau_res, ws.features[rows, 14:])
+    first = rows - 5 - allowed
+    assert torch.equal(
+        torch.div(first, T, rounding_mode="floor"), torch.div(rows, T, rounding_mode="floor")
+    )
+    assert bool((allowed < 3).any()) and bool((allowed == 3).any())  # clipped near the starts
+
+
+def test_a_context_lead_trains_another_model_and_zero_is_the_paper_loss(
+    dataset: Path, tmp_path: Path
+) -> None:
+    train(dataset, tmp_path / "paper", _cfg())
+    train(dataset, tmp_path / "zero", _cfg(context_lead=0))
+    train(dataset, tmp_path / "lead", _cfg(context_lead=10))
+    assert _same(_weights(tmp_path / "paper"), _weights(tmp_path / "zero"))
+    assert not _same(_weights(tmp_path / "paper"), _weights(tmp_path / "lead"))
+    stored = yaml.safe_load((tmp_path / "lead" / "config.yaml").read_text())
+    assert stored["context_lead"] == 10
+    with pytest.raises(ConfigError, match="context_lead"):
+        _cfg(context_lead=-1)
+
+
+def test_a_run_stored_before_a_config_key_existed_still_resumes(
+    dataset: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "old"
+    train(dataset, run, _cfg(epochs=1))
+    stored = yaml.safe_load((run / "config.yaml").read_text())
+    del stored["context_lead"]  # what a run from before the key holds
+    (run / "config.yaml").write_text(yaml.safe_dump(stored))
+    train(dataset, run, _cfg(epochs=2), resume=True)
+    assert len(list(csv.DictReader((run / "metrics.csv").open()))) == 2
+
+
 def test_dataset_that_does_not_fit_the_model_is_refused(dataset: Path, tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="joints"):
         load_training_data(dataset, nq=6, n_history=5)
