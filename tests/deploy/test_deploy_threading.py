@@ -56,12 +56,13 @@ def test_slow_policy_does_not_delay_the_loop(mode: str, options: dict, slow_ms: 
     per, res = _periods(mode, options)
     # The loop kept its period while every solve took 45 ms (sleeping in a thread, or
     # spinning in Python -- holding a GIL -- in another process): no cycle waited for a
-    # solve. The mean is loose: on a shared 2-core machine a spinning worker and other
-    # jobs preempt the loop now and then (a preempted cycle is not a blocked one).
+    # solve. No bound on the mean: on a 2-core machine the spinning worker, the other test
+    # worker and the loop share the cores, and the preemption that adds (many short delays,
+    # seen to raise the mean to 1.7 ms) is as large as what blocking would add (~40 solves
+    # of 45 ms over ~1,800 cycles: +1 ms); the long cycles below tell the two apart.
     assert abs(np.median(per) - 1.0) < 0.05
-    assert np.mean(per) < 1.5
-    # A loop that waited for solves would stretch one cycle per solve (~40 in this run); the
-    # OS preempting the loop on a loaded 2-core machine stretches one now and then.
+    # A loop that waited for solves would stretch one cycle per solve (~40 in this run) to
+    # the solve's length; the OS preempting the loop stretches one that far now and then.
     n_solves = int(np.sum(np.isfinite(res.samples["arrival_wall"])))
     assert np.sum(per > slow_ms * 0.8) <= max(2, n_solves // 10)
     s = res.samples
