@@ -21,6 +21,11 @@ with ``ΔH_ii > --tiny`` kg·m² and their count, the median row error
 table the median ``||H~ - ΔH||_F / ||ΔH||_F``. The verdict uses the median share over all
 states: PASS when it is >= 0.70 on every joint. ``--per-env`` adds the median share per
 environment. The logic lives in :mod:`cadelac.evaluate.inertia`.
+
+For a model with the friction term (``--set model.friction=viscous_coulomb``) a second table
+sets its learned viscous ``b`` and Coulomb ``f`` per joint beside the simulated world's
+(the robot spec's identified damping and frictionloss in the realistic world, zero in the
+ideal one).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import argparse
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -40,6 +46,7 @@ from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.evaluate.inertia import TINY_DELTA_H, InertiaReport, measure_inertia
 from cadelac.io import dataset_fingerprint
 from cadelac.io.rundir import RunDir
+from cadelac.robot import get_robot
 
 GOAL = 0.70
 
@@ -66,6 +73,38 @@ def render(report: InertiaReport) -> Table:
             _f(s.delta_h_median[i], ".4f"),
             _f(s.learned_h_median[i], ".4f"),
         )
+    return t
+
+
+def friction_gains(model: ContextualDeLaN, robot: str, world: str) -> dict[str, Any] | None:
+    """The learned friction gains beside the world's, or None for a model without them."""
+    gains = model.delan.friction_gains()
+    if gains is None:
+        return None
+    b, f = (g.detach().cpu().double().numpy() for g in gains)
+    joints = get_robot(robot).joint_dynamics
+    real = world == "realistic"
+    return {
+        "friction_velocity": model.delan.friction_velocity,
+        "viscous_learned": b.tolist(),
+        "viscous_world": list(joints.damping) if real else [0.0] * len(b),
+        "coulomb_learned": f.tolist(),
+        "coulomb_world": list(joints.frictionloss) if real else [0.0] * len(f),
+    }
+
+
+def render_friction(gains: dict[str, Any], world: str) -> Table:
+    t = Table(
+        title=f"friction term (v_s = {gains['friction_velocity']:g} rad/s) against the "
+        f"{world} world's",
+        title_justify="left",
+    )
+    cols = ("viscous_learned", "viscous_world", "coulomb_learned", "coulomb_world")
+    t.add_column("joint", justify="right")
+    for col in ("b learned", "b world", "f learned", "f world"):
+        t.add_column(col, justify="right")
+    for i in range(len(gains["viscous_learned"])):
+        t.add_row(f"j{i + 1}", *(f"{gains[c][i]:.3f}" for c in cols))
     return t
 
 
@@ -143,6 +182,9 @@ def main() -> None:
         f"||H~ - ΔH||_F / ||ΔH||_F: median {_f(s.frob_err_median)} "
         f"(IQR {_f(s.frob_err_q25)}-{_f(s.frob_err_q75)})"
     )
+    friction = friction_gains(model, report.robot, report.world)
+    if friction is not None:
+        console.print(render_friction(friction, report.world))
     if args.per_env:
         console.print(render_per_env(report))
     worst = float(np.nanmin(s.share_median)) if np.any(np.isfinite(s.share_median)) else math.nan
@@ -163,6 +205,7 @@ def main() -> None:
             "dataset_is_training_data": same,
             "goal": GOAL,
             "pass": ok,
+            "friction": friction,
         }
         args.json.write_text(json.dumps(out, indent=2) + "\n")
         console.print(f"wrote {args.json}")

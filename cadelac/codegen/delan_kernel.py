@@ -1,8 +1,9 @@
 """Hand-written C kernels of the residual DeLaN, called from the MPC's generated code.
 
-``K(q, qd, z, theta) -> (H~ (nq, nq), n~ (nq,))`` with ``n~ = c~ + g~`` (the values the RK4
-points of the frozen-sensitivity model need) and ``K_jac(q, qd, a, z, theta) -> J~ =
-∂(H~ a + c~ + g~)/∂(q, qd)`` (nq, 2 nq), exact. The equations and how the kernel evaluates
+``K(q, qd, z, theta) -> (H~ (nq, nq), n~ (nq,))`` with ``n~ = c~ + g~ + d~`` (the values the
+RK4 points of the frozen-sensitivity model need; ``d~`` the friction term where the
+architecture has one) and ``K_jac(q, qd, a, z, theta) -> J~ = ∂(H~ a + n~)/∂(q, qd)``
+(nq, 2 nq), exact. The equations and how the kernel evaluates
 them are in the template's header, ``cadelac/codegen/c/delan_kernel.in.c``; this module
 fills the template for one architecture (:class:`~cadelac.delan.architecture.DeLaNArchitecture`)
 and compiles it.
@@ -97,6 +98,8 @@ def kernel_source(arch: DeLaNArchitecture) -> str:
         "n_in": arch.n_in,
         "n_tril": arch.n_tril,
         "eps": repr(arch.eps),  # repr: the shortest text that reads back as the same double
+        "friction": int(arch.has_friction),
+        "friction_velocity": repr(float(arch.friction_velocity)),
         "max_width": max(*arch.inertia.widths, *arch.potential.widths),
         "max_layers": max(len(arch.inertia.widths), len(arch.potential.widths)) - 1,
         **_net_fields("inertia", arch.inertia),
@@ -113,7 +116,7 @@ def kernel_source(arch: DeLaNArchitecture) -> str:
 class DeLaNKernels(NamedTuple):
     """The compiled kernels of one architecture, as CasADi (external) Functions."""
 
-    terms: ca.Function  # (q, qd, z, theta) -> (H~ (nq, nq), n~ = c~ + g~ (nq,))
+    terms: ca.Function  # (q, qd, z, theta) -> (H~ (nq, nq), n~ = c~ + g~ + d~ (nq,))
     jacobian: ca.Function  # (q, qd, a, z, theta) -> J~ (nq, 2 nq)
 
 
@@ -121,7 +124,7 @@ def load_kernel(arch: DeLaNArchitecture, options: BuildOptions) -> tuple[DeLaNKe
     """The kernels of ``arch`` as CasADi Functions (compiled once into the cache) and their
     C source (to link into a library that calls them): the terms
     ``(q, qd, z, theta) -> (H~, n~)`` and the Jacobian
-    ``(q, qd, a, z, theta) -> J~ = ∂(H~ a + c~ + g~)/∂(q, qd)`` (nq, 2 nq).
+    ``(q, qd, a, z, theta) -> J~ = ∂(H~ a + n~)/∂(q, qd)`` (nq, 2 nq).
 
     Raises:
         ConfigError: unsupported architecture.

@@ -7,7 +7,7 @@ z (nz)]``, all held constant over the horizon. The model is
 
     M(q) qdd = u + tau_ext - n(q, qd) - n~(q, qd, z),   M = H(q; payload) + H~(q, z)
 
-(``n = C qd + g`` nominal from the symbolic RNEA, ``n~ = c~ + g~`` the residual). A
+(``n = C qd + g`` nominal from the symbolic RNEA, ``n~ = c~ + g~ + d~`` the residual). A
 parametric residual (weights as an input, see :mod:`cadelac.control.residual`) adds one
 last input ``theta`` (``n_theta``,) to every function built here; it is kept out of ``p``
 because it is set once per model, not per step. With the

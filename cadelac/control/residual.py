@@ -6,7 +6,7 @@ functions of :mod:`cadelac.delan.functions`) as
     H_res(q, z)          -> H~ (nq, nq)   [kg·m²]   symmetric positive definite
     c_res(q, qd, z)      -> c~ (nq,)      [N·m]     Coriolis/centrifugal residual
     g_res(q, z)          -> g~ (nq,)      [N·m]     gravity-like residual dV~/dq
-    tau_res(q, qd, qdd, z) -> H~ qdd + c~ + g~      [N·m]
+    tau_res(q, qd, qdd, z) -> H~ qdd + c~ + g~ + d~ [N·m]   (d~: friction, if any)
 
 with ``z`` (nz,) the context, held constant over the MPC horizon. :class:`ResidualFunctions`
 wraps exactly these four, checks their signatures, and gives them a content fingerprint for

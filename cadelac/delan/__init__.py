@@ -1,12 +1,14 @@
 """The residual Deep Lagrangian Network without torch: what it is and how it is evaluated.
 
-``tau~ = H~(q, z) qdd + c~(q, qd, z) + g~(q, z)`` with ``H~ = L Lᵀ`` (softplus + eps on L's
-diagonal), ``c~`` from the Lagrangian and ``g~ = ∇_q V~``, two MLPs on ``[cos q, sin q, z]``.
+``tau~ = H~(q, z) qdd + c~(q, qd, z) + g~(q, z) + d~(qd)`` with ``H~ = L Lᵀ`` (softplus + eps
+on L's diagonal), ``c~`` from the Lagrangian and ``g~ = ∇_q V~``, two MLPs on
+``[cos q, sin q, z]``, and an optional per-joint friction term ``d~`` (not in the paper).
 
 * :mod:`~cadelac.delan.layout` — where the inertia MLP's outputs go in L (one definition).
 * :mod:`~cadelac.delan.architecture` — :class:`DeLaNArchitecture`: sizes, activations, eps.
 * :mod:`~cadelac.delan.weights` — :class:`DeLaNWeights`: the weights as numpy, flat ``theta``.
-* :mod:`~cadelac.delan.expression` — the one CasADi SX expression of ``(H~, c~, g~)``.
+* :mod:`~cadelac.delan.friction` — the friction term ``d~ = b ⊙ qd + f ⊙ tanh(qd / v_s)``.
+* :mod:`~cadelac.delan.expression` — the one CasADi SX expression of ``(H~, c~, g~, d~)``.
 * :mod:`~cadelac.delan.functions` — named CasADi Functions, constant or parametric form.
 
 The torch model (:mod:`cadelac.dynamics`) exports into these types; the MPC
@@ -14,10 +16,17 @@ The torch model (:mod:`cadelac.dynamics`) exports into these types; the MPC
 This package never imports torch (a test keeps it so).
 """
 
-from cadelac.delan.architecture import ACTIVATIONS, DeLaNArchitecture, MLPArchitecture
+from cadelac.delan.architecture import (
+    ACTIVATIONS,
+    FRICTION_MODELS,
+    DeLaNArchitecture,
+    MLPArchitecture,
+)
 from cadelac.delan.expression import (
     cholesky_factor_sx,
     mlp_sx,
+    residual_friction_parametric_sx,
+    residual_friction_sx,
     residual_terms_parametric_sx,
     residual_terms_sx,
 )
@@ -32,6 +41,7 @@ from cadelac.delan.weights import DeLaNWeights, MLPWeights
 
 __all__ = [
     "ACTIVATIONS",
+    "FRICTION_MODELS",
     "DeLaNArchitecture",
     "DeLaNWeights",
     "MLPArchitecture",
@@ -43,6 +53,8 @@ __all__ = [
     "n_tril",
     "parametric_residual_casadi",
     "residual_casadi",
+    "residual_friction_parametric_sx",
+    "residual_friction_sx",
     "residual_terms_parametric_sx",
     "residual_terms_sx",
     "tril_layout",

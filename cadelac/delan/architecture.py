@@ -7,12 +7,17 @@ architecture; :meth:`DeLaNArchitecture.key` names it in cache keys and C symbols
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from cadelac.delan.layout import n_tril
+from cadelac.errors import ConfigError
 
 #: Hidden-layer activations of the DeLaN's MLPs (their last layer is linear).
 ACTIVATIONS = ("tanh", "softplus")
+#: Joint-friction terms the residual can add to its Euler-Lagrange torque: ``"none"`` (the
+#: paper's model) or ``"viscous_coulomb"`` (:mod:`cadelac.delan.friction`).
+FRICTION_MODELS = ("none", "viscous_coulomb")
 
 
 @dataclass(frozen=True)
@@ -36,10 +41,14 @@ class DeLaNArchitecture:
     :mod:`cadelac.delan.layout`), the potential one with a single output, and the offset
     ``eps`` of L's diagonal ``softplus(·) + eps``.
 
+    With ``friction="viscous_coulomb"`` the residual adds the per-joint dissipative torque
+    ``d~ = b ⊙ qd + f ⊙ tanh(qd / v_s)`` (:mod:`cadelac.delan.friction`), ``v_s`` =
+    ``friction_velocity`` [rad/s].
+
     ``theta`` (size :attr:`n_theta`) is laid out as: the inertia MLP's layers, each ``W_l``
     column-major (CasADi's ``reshape`` order) followed by ``b_l``, then the potential MLP's
-    layers the same way, then ``potential_scale`` (see
-    :meth:`cadelac.delan.weights.DeLaNWeights.flat`).
+    layers the same way, then ``potential_scale``, then (with friction) ``b`` (nq,) and
+    ``f`` (nq,) (see :meth:`cadelac.delan.weights.DeLaNWeights.flat`).
     """
 
     nq: int
@@ -47,6 +56,27 @@ class DeLaNArchitecture:
     eps: float
     inertia: MLPArchitecture
     potential: MLPArchitecture
+    friction: str = "none"
+    friction_velocity: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.friction not in FRICTION_MODELS:
+            raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {self.friction!r}")
+        if not (math.isfinite(self.friction_velocity) and self.friction_velocity > 0.0):
+            raise ConfigError(
+                f"friction_velocity must be a finite number > 0 [rad/s], "
+                f"got {self.friction_velocity}"
+            )
+
+    @property
+    def has_friction(self) -> bool:
+        """Whether the residual carries the dissipative term ``d~``."""
+        return self.friction != "none"
+
+    @property
+    def n_friction(self) -> int:
+        """Entries of ``theta`` after ``potential_scale``: ``b`` and ``f`` (or none)."""
+        return 2 * self.nq if self.has_friction else 0
 
     @property
     def n_in(self) -> int:
@@ -60,12 +90,16 @@ class DeLaNArchitecture:
 
     @property
     def n_theta(self) -> int:
-        return self.inertia.n_params + self.potential.n_params + 1
+        return self.inertia.n_params + self.potential.n_params + 1 + self.n_friction
 
     def key(self) -> str:
         """A stable text identifying the architecture (part of the MPC's cache key)."""
-        return (
+        key = (
             f"delan/1 nq={self.nq} nz={self.nz} eps={self.eps!r} "
             f"inertia={list(self.inertia.widths)}:{self.inertia.activation} "
             f"potential={list(self.potential.widths)}:{self.potential.activation}"
         )
+        # Only with friction, so that the paper's architecture keeps its key (and caches).
+        if self.has_friction:
+            key += f" friction={self.friction}:{self.friction_velocity!r}"
+        return key

@@ -6,9 +6,11 @@ With ``x = [cos q, sin q, z]`` and the two MLPs of the weights (:mod:`cadelac.de
     H~(q, z)     = L Lᵀ                                                   [kg·m²]
     g~(q, z)     = ∇_q V~,   V~ = s_V MLP_V(x)                            [N·m]
     c~(q, qd, z) = jtimes(H~ qd, q, qd) - ∇_q (qdᵀ H~ qd / 2)             [N·m]
-    tau~         = H~ qdd + c~ + g~                                       [N·m]
+    d~(qd)       = b ⊙ qd + f ⊙ tanh(qd / v_s)   (with friction, else 0)  [N·m]
+    tau~         = H~ qdd + c~ + g~ + d~                                  [N·m]
 
-(entry positions in L: :mod:`cadelac.delan.layout`). ``jtimes`` gives ``(dH~/dq · qd) qd =
+(entry positions in L: :mod:`cadelac.delan.layout`; the friction term:
+:mod:`cadelac.delan.friction`). ``jtimes`` gives ``(dH~/dq · qd) qd =
 dH~/dt qd`` as one forward sweep, which keeps c~ much smaller than a full ``jacobian``. The
 weights enter either as constants (:func:`residual_terms_sx`) or as the symbolic vector
 ``theta`` (:func:`residual_terms_parametric_sx`); both build the same graph through
@@ -23,6 +25,7 @@ from collections.abc import Sequence
 import casadi as ca
 
 from cadelac.delan.architecture import DeLaNArchitecture
+from cadelac.delan.friction import friction_expr
 from cadelac.delan.layout import tril_layout
 from cadelac.delan.weights import DeLaNWeights, MLPWeights
 from cadelac.errors import ConfigError
@@ -89,9 +92,9 @@ def terms_expr(
     return H, c, g
 
 
-def inverse_dynamics_expr(H: ca.SX, c: ca.SX, g: ca.SX, qdd: ca.SX) -> ca.SX:
-    """``tau~ = H~ qdd + c~ + g~`` [N·m]."""
-    return ca.mtimes(H, qdd) + c + g
+def inverse_dynamics_expr(H: ca.SX, c: ca.SX, g: ca.SX, d: ca.SX, qdd: ca.SX) -> ca.SX:
+    """``tau~ = H~ qdd + c~ + g~ + d~`` [N·m]."""
+    return ca.mtimes(H, qdd) + c + g + d
 
 
 def constant_layers(m: MLPWeights) -> Layers:
@@ -113,6 +116,22 @@ def theta_layers(arch: DeLaNArchitecture, theta: ca.SX) -> tuple[Layers, Layers,
             k += n_out
         nets.append(layers)
     return nets[0], nets[1], theta[k]
+
+
+def residual_friction_sx(w: DeLaNWeights, qd: ca.SX) -> ca.SX:
+    """The friction term ``d~(qd)`` (nq,) of ``w``, its gains constants (zero without one)."""
+    if w.friction_viscous is None or w.friction_coulomb is None:
+        return ca.SX.zeros(w.nq, 1)
+    b, f = ca.DM(w.friction_viscous), ca.DM(w.friction_coulomb)
+    return friction_expr(b, f, w.friction_velocity, qd)
+
+
+def residual_friction_parametric_sx(arch: DeLaNArchitecture, theta: ca.SX, qd: ca.SX) -> ca.SX:
+    """Like :func:`residual_friction_sx`, its gains the last ``2 nq`` entries of ``theta``."""
+    if not arch.has_friction:
+        return ca.SX.zeros(arch.nq, 1)
+    k, nq = arch.n_theta - arch.n_friction, arch.nq
+    return friction_expr(theta[k : k + nq], theta[k + nq : k + 2 * nq], arch.friction_velocity, qd)
 
 
 def mlp_sx(w: MLPWeights, q: ca.SX, z: ca.SX) -> ca.SX:

@@ -3,7 +3,8 @@
     H_res(q, z) -> H            H~ = L Lᵀ                                       [kg·m²]
     c_res(q, qd, z) -> c        c~ = dH~/dt qd - ½ ∇_q (qdᵀ H~ qd)              [N·m]
     g_res(q, z) -> g            g~ = ∇_q V~                                     [N·m]
-    tau_res(q, qd, qdd, z) -> tau      tau~ = H~ qdd + c~ + g~                  [N·m]
+    d_res(qd) -> d              d~ = b ⊙ qd + f ⊙ tanh(qd / v_s) (or 0)         [N·m]
+    tau_res(q, qd, qdd, z) -> tau      tau~ = H~ qdd + c~ + g~ + d~             [N·m]
 
 (the expressions: :mod:`cadelac.delan.expression`). Two forms:
 
@@ -26,6 +27,8 @@ import numpy as np
 from cadelac.delan.architecture import DeLaNArchitecture
 from cadelac.delan.expression import (
     inverse_dynamics_expr,
+    residual_friction_parametric_sx,
+    residual_friction_sx,
     residual_terms_parametric_sx,
     residual_terms_sx,
 )
@@ -40,12 +43,14 @@ class ResidualCasadi:
     * ``H_res(q, z) -> H``          (nq, nq) [kg·m²]
     * ``c_res(q, qd, z) -> c``      (nq,) [N·m]
     * ``g_res(q, z) -> g``          (nq,) [N·m]
+    * ``d_res(qd) -> d``            (nq,) [N·m], the friction term (zero without one)
     * ``tau_res(q, qd, qdd, z) -> tau``  (nq,) [N·m]
     """
 
     H_res: ca.Function
     c_res: ca.Function
     g_res: ca.Function
+    d_res: ca.Function
     tau_res: ca.Function
     weights: DeLaNWeights
 
@@ -58,8 +63,8 @@ class ResidualCasadi:
         return self.weights.nz
 
     def functions(self) -> tuple[ca.Function, ...]:
-        """All four functions (e.g. to add to one ``ca.CodeGenerator``)."""
-        return (self.H_res, self.c_res, self.g_res, self.tau_res)
+        """All five functions (e.g. to add to one ``ca.CodeGenerator``)."""
+        return (self.H_res, self.c_res, self.g_res, self.d_res, self.tau_res)
 
     def parametric(self) -> ParametricResidualCasadi:
         """The same model with its weights as a runtime input (same function-name prefix)."""
@@ -72,7 +77,8 @@ class ParametricResidualCasadi:
     """The residual's functions with the weights as their last input ``theta``:
 
     * ``H_res(q, z, theta) -> H``, ``c_res(q, qd, z, theta) -> c``,
-      ``g_res(q, z, theta) -> g``, ``tau_res(q, qd, qdd, z, theta) -> tau``
+      ``g_res(q, z, theta) -> g``, ``d_res(qd, theta) -> d``,
+      ``tau_res(q, qd, qdd, z, theta) -> tau``
 
     The functions depend on :attr:`architecture` only (cached per architecture, shared by
     every model of it); :attr:`theta` is the bound model's weights (``None``: unbound).
@@ -81,6 +87,7 @@ class ParametricResidualCasadi:
     H_res: ca.Function
     c_res: ca.Function
     g_res: ca.Function
+    d_res: ca.Function
     tau_res: ca.Function
     architecture: DeLaNArchitecture
     theta: np.ndarray | None = None
@@ -98,7 +105,7 @@ class ParametricResidualCasadi:
         return self.architecture.n_theta
 
     def functions(self) -> tuple[ca.Function, ...]:
-        return (self.H_res, self.c_res, self.g_res, self.tau_res)
+        return (self.H_res, self.c_res, self.g_res, self.d_res, self.tau_res)
 
     def bind(self, weights: DeLaNWeights | np.ndarray) -> ParametricResidualCasadi:
         """The same functions with the weights of another model (no rebuild).
@@ -125,11 +132,13 @@ def _parametric_functions(arch: DeLaNArchitecture, prefix: str) -> tuple[ca.Func
     z = ca.SX.sym("z", arch.nz)
     theta = ca.SX.sym("theta", arch.n_theta)
     H, c, g = residual_terms_parametric_sx(arch, theta, q, qd, z)
-    tau = inverse_dynamics_expr(H, c, g, qdd)
+    d = residual_friction_parametric_sx(arch, theta, qd)
+    tau = inverse_dynamics_expr(H, c, g, d, qdd)
     return (
         ca.Function(prefix + "H_res", [q, z, theta], [H], ["q", "z", "theta"], ["H"]),
         ca.Function(prefix + "c_res", [q, qd, z, theta], [c], ["q", "qd", "z", "theta"], ["c"]),
         ca.Function(prefix + "g_res", [q, z, theta], [g], ["q", "z", "theta"], ["g"]),
+        ca.Function(prefix + "d_res", [qd, theta], [d], ["qd", "theta"], ["d"]),
         ca.Function(
             prefix + "tau_res",
             [q, qd, qdd, z, theta],
@@ -154,8 +163,8 @@ def parametric_residual_casadi(
         arch, weights = model, None
     else:
         arch, weights = model.architecture, model
-    H, c, g, tau = _parametric_functions(arch, prefix)
-    out = ParametricResidualCasadi(H, c, g, tau, arch)
+    H, c, g, d, tau = _parametric_functions(arch, prefix)
+    out = ParametricResidualCasadi(H, c, g, d, tau, arch)
     return out if weights is None else out.bind(weights)
 
 
@@ -170,11 +179,13 @@ def residual_casadi(w: DeLaNWeights, prefix: str = "") -> ResidualCasadi:
     q, qd, qdd = (ca.SX.sym(n, w.nq) for n in ("q", "qd", "qdd"))
     z = ca.SX.sym("z", w.nz)
     H, c, g = residual_terms_sx(w, q, qd, z)
-    tau = inverse_dynamics_expr(H, c, g, qdd)
+    d = residual_friction_sx(w, qd)
+    tau = inverse_dynamics_expr(H, c, g, d, qdd)
     return ResidualCasadi(
         H_res=ca.Function(prefix + "H_res", [q, z], [H], ["q", "z"], ["H"]),
         c_res=ca.Function(prefix + "c_res", [q, qd, z], [c], ["q", "qd", "z"], ["c"]),
         g_res=ca.Function(prefix + "g_res", [q, z], [g], ["q", "z"], ["g"]),
+        d_res=ca.Function(prefix + "d_res", [qd], [d], ["qd"], ["d"]),
         tau_res=ca.Function(
             prefix + "tau_res", [q, qd, qdd, z], [tau], ["q", "qd", "qdd", "z"], ["tau"]
         ),

@@ -49,6 +49,10 @@ class DeLaNWeights:
         inertia: MLP giving the nq diagonal entries of L (before softplus + eps), then the
             strictly lower entries (positions: :attr:`tril_rows`, :attr:`tril_cols`).
         potential: MLP giving the scalar v (V~ = s_V v).
+        friction_viscous, friction_coulomb: the friction term's ``b`` [N·m·s/rad] and ``f``
+            [N·m] (nq,), both non-negative, or both None for a residual without one
+            (:mod:`cadelac.delan.friction`).
+        friction_velocity: its ``v_s`` [rad/s].
     """
 
     nq: int
@@ -57,6 +61,26 @@ class DeLaNWeights:
     potential_scale: float
     inertia: MLPWeights
     potential: MLPWeights
+    friction_viscous: np.ndarray | None = None
+    friction_coulomb: np.ndarray | None = None
+    friction_velocity: float = 0.1
+
+    def __post_init__(self) -> None:
+        b, f = self.friction_viscous, self.friction_coulomb
+        if (b is None) != (f is None):
+            raise ConfigError("the friction term needs both its viscous and Coulomb gains")
+        for name, v in (("viscous", b), ("Coulomb", f)):
+            if v is None:
+                continue
+            v = np.asarray(v, dtype=float)
+            if v.shape != (self.nq,) or not np.isfinite(v).all() or (v < 0.0).any():
+                raise ConfigError(
+                    f"the {name} friction gains must be {self.nq} finite numbers >= 0, got {v}"
+                )
+
+    @property
+    def has_friction(self) -> bool:
+        return self.friction_viscous is not None
 
     @property
     def tril_rows(self) -> np.ndarray:
@@ -77,6 +101,8 @@ class DeLaNWeights:
             float(self.eps),
             self.inertia.architecture,
             self.potential.architecture,
+            friction="viscous_coulomb" if self.has_friction else "none",
+            friction_velocity=float(self.friction_velocity),
         )
 
     def flat(self) -> np.ndarray:
@@ -86,6 +112,11 @@ class DeLaNWeights:
             for W, b in zip(m.weights, m.biases, strict=True):
                 parts += [np.asarray(W, dtype=float).ravel(order="F"), np.asarray(b, float)]
         parts.append(np.array([self.potential_scale], dtype=float))
+        if self.has_friction:
+            parts += [
+                np.asarray(self.friction_viscous, float),
+                np.asarray(self.friction_coulomb, float),
+            ]
         return np.concatenate(parts)
 
     @classmethod
@@ -111,11 +142,17 @@ class DeLaNWeights:
             return MLPWeights(tuple(Ws), tuple(bs), a.activation)
 
         inertia, potential = mlp(arch.inertia), mlp(arch.potential)
+        scale, nq = float(theta[k]), arch.nq
+        b = theta[k + 1 : k + 1 + nq].copy() if arch.has_friction else None
+        f = theta[k + 1 + nq : k + 1 + 2 * nq].copy() if arch.has_friction else None
         return cls(
-            nq=arch.nq,
+            nq=nq,
             nz=arch.nz,
             eps=arch.eps,
-            potential_scale=float(theta[k]),
+            potential_scale=scale,
             inertia=inertia,
             potential=potential,
+            friction_viscous=b,
+            friction_coulomb=f,
+            friction_velocity=arch.friction_velocity,
         )

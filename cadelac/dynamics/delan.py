@@ -6,13 +6,16 @@ The residual between the real arm and its nominal model has the Euler-Lagrange f
     H~ = L L^T,  L lower triangular, diag(L) = softplus(l_d) + eps                      [kg·m²]
     c~ = dH~/dt qd - 1/2 d/dq (qd^T H~ qd)                                             [N·m]
     g~ = d V~ / dq,  V~ = s_V · v(q, z)                                                [N·m]
+    d~ = b ⊙ qd + f ⊙ tanh(qd / v_s),  b, f = softplus(·)   (optional, not in the paper) [N·m]
 
 with two MLPs on ``[cos q, sin q, z]``: one for ``(l_d, l_o)`` (diagonal and strictly lower
 entries of L, placed by :func:`cadelac.delan.layout.tril_layout`) and one for the scalar
-``v``. ``s_V`` is a fixed gain (a buffer set from the data's residual-torque scale) so that
-a tanh network of unit-sized outputs can express gravity residuals of tens of N·m without
-waiting for Adam to grow the last layer. The torch-free description of the same network and
-its one CasADi expression live in :mod:`cadelac.delan`; this module is tested against it.
+``v``; ``tau_res = H~ qdd + c~ + g~ + d~`` (``d~ = 0`` without the friction term,
+:mod:`cadelac.delan.friction`). ``s_V`` is a fixed gain (a buffer set from the data's
+residual-torque scale) so that a tanh network of unit-sized outputs can express gravity
+residuals of tens of N·m without waiting for Adam to grow the last layer. The torch-free
+description of the same network and its one CasADi expression live in :mod:`cadelac.delan`;
+this module is tested against it.
 
 Everything is computed from the factor L and its exact q-Jacobian (``JacobianMLP``), never
 by nested autograd and never by forming dH/dq in the loss:
@@ -23,16 +26,22 @@ by nested autograd and never by forming dH/dq in the loss:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from cadelac.delan.architecture import DeLaNArchitecture, MLPArchitecture
+from cadelac.delan.architecture import FRICTION_MODELS, DeLaNArchitecture, MLPArchitecture
 from cadelac.delan.layout import n_tril, tril_layout
 from cadelac.dynamics.mlp import JacobianMLP
 from cadelac.errors import ConfigError
+
+#: Initial viscous [N·m·s/rad] and Coulomb [N·m] gains of the friction term: small against
+#: the FR3's 0.21 and 0.25–1.14 (:mod:`cadelac.robot.joints`), so it starts near the paper's
+#: model and the fit grows it.
+FRICTION_INIT = 0.1
 
 
 class DeLaNTerms(NamedTuple):
@@ -67,6 +76,10 @@ class ResidualDeLaN(nn.Module):
         eps: offset of the Cholesky diagonal (paper: 0.1); ``det L >= eps^nq`` keeps H~
             positive definite.
         potential_scale: gain ``s_V`` on the potential network's output [J].
+        friction: ``"none"`` (the paper) or ``"viscous_coulomb"``: the per-joint term
+            ``d~`` with learned ``b = softplus(beta)``, ``f = softplus(phi)``, both starting
+            at :data:`FRICTION_INIT`.
+        friction_velocity: ``v_s`` of ``tanh(qd / v_s)`` [rad/s].
     """
 
     tril_scatter: Tensor
@@ -80,13 +93,27 @@ class ResidualDeLaN(nn.Module):
         activation: str = "tanh",
         eps: float = 0.1,
         potential_scale: float = 1.0,
+        friction: str = "none",
+        friction_velocity: float = 0.1,
     ) -> None:
         super().__init__()
         if not eps > 0.0:
             raise ConfigError(f"Cholesky diagonal offset eps must be > 0, got {eps}")
         if not potential_scale > 0.0:
             raise ConfigError(f"potential_scale must be > 0, got {potential_scale}")
+        if friction not in FRICTION_MODELS:
+            raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {friction!r}")
+        if not (math.isfinite(friction_velocity) and friction_velocity > 0.0):
+            raise ConfigError(f"friction_velocity must be > 0 [rad/s], got {friction_velocity}")
         self.nq, self.nz, self.eps = nq, nz, float(eps)
+        self.friction, self.friction_velocity = friction, float(friction_velocity)
+        self.friction_viscous_raw: nn.Parameter | None = None
+        self.friction_coulomb_raw: nn.Parameter | None = None
+        if friction != "none":
+            # softplus^-1 of the initial gain; Adam moves the raw values by ~lr a step.
+            raw = math.log(math.expm1(FRICTION_INIT))
+            self.friction_viscous_raw = nn.Parameter(torch.full((nq,), raw))
+            self.friction_coulomb_raw = nn.Parameter(torch.full((nq,), raw))
         self.n_tril = n_tril(nq)
         self.inertia_net = JacobianMLP(nq, nz, hidden, self.n_tril, activation)
         self.potential_net = JacobianMLP(nq, nz, hidden, 1, activation)
@@ -107,7 +134,13 @@ class ResidualDeLaN(nn.Module):
             return MLPArchitecture(widths, net.activation)
 
         return DeLaNArchitecture(
-            self.nq, self.nz, self.eps, arch(self.inertia_net), arch(self.potential_net)
+            self.nq,
+            self.nz,
+            self.eps,
+            arch(self.inertia_net),
+            arch(self.potential_net),
+            friction=self.friction,
+            friction_velocity=self.friction_velocity,
         )
 
     # --- the Cholesky factor ----------------------------------------------------------------
@@ -147,6 +180,21 @@ class ResidualDeLaN(nn.Module):
         _, dv = self.potential_net(q, z)
         return self.potential_scale * dv[..., 0]
 
+    def friction_gains(self) -> tuple[Tensor, Tensor] | None:
+        """``(b, f)`` (nq,) each, [N·m·s/rad] and [N·m], or None without the friction term."""
+        if self.friction_viscous_raw is None or self.friction_coulomb_raw is None:
+            return None
+        softplus = nn.functional.softplus
+        return softplus(self.friction_viscous_raw), softplus(self.friction_coulomb_raw)
+
+    def dissipation(self, qd: Tensor) -> Tensor | None:
+        """``d~ = b ⊙ qd + f ⊙ tanh(qd / v_s)`` (B, nq) [N·m], or None without the term."""
+        gains = self.friction_gains()
+        if gains is None:
+            return None
+        b, f = gains
+        return b * qd + f * torch.tanh(qd / self.friction_velocity)
+
     def kinetic_energy(self, q: Tensor, qd: Tensor, z: Tensor) -> Tensor:
         """``T~ = 1/2 qd^T H~ qd`` (B,) [J]."""
         L, _ = self._factor(q, z)
@@ -170,7 +218,7 @@ class ResidualDeLaN(nn.Module):
         return DeLaNTerms(gram(L), self._coriolis(L, dentries, qd), self.gravity(q, z))
 
     def forward(self, q: Tensor, qd: Tensor, qdd: Tensor, z: Tensor) -> Tensor:
-        """Residual inverse dynamics ``tau_res = H~ qdd + c~ + g~`` (B, nq) [N·m].
+        """Residual inverse dynamics ``tau_res = H~ qdd + c~ + g~ + d~`` (B, nq) [N·m].
 
         Args:
             q, qd, qdd: (B, nq) [rad], [rad/s], [rad/s²].
@@ -186,7 +234,9 @@ class ResidualDeLaN(nn.Module):
         L, dentries = self._factor(q, z)
         H = gram(L)
         tau = (H @ qdd.unsqueeze(-1)).squeeze(-1)
-        return tau + self._coriolis(L, dentries, qd) + self.gravity(q, z), H
+        tau = tau + self._coriolis(L, dentries, qd) + self.gravity(q, z)
+        d = self.dissipation(qd)
+        return (tau if d is None else tau + d), H
 
     # --- analysis helpers (tests, diagnostics; not used in training) -------------------------
     def mass_matrix_jacobian(self, q: Tensor, z: Tensor) -> Tensor:
@@ -212,7 +262,8 @@ class ResidualDeLaN(nn.Module):
         self, q: Tensor, qd: Tensor, tau: Tensor, z: Tensor, H_nom: Tensor, bias_nom: Tensor
     ) -> Tensor:
         """Joint accelerations (B, nq) [rad/s²] of nominal + residual model:
-        ``(H + H~) qdd = tau - (C qd + g) - c~ - g~``, solved by Cholesky (never inverted).
+        ``(H + H~) qdd = tau - (C qd + g) - c~ - g~ - d~``, solved by Cholesky (never
+        inverted).
 
         Args:
             tau: applied joint torques (B, nq) [N·m].
@@ -220,6 +271,7 @@ class ResidualDeLaN(nn.Module):
             bias_nom: nominal ``C qd + g`` (B, nq) [N·m].
         """
         H, c, g = self.terms(q, qd, z)
+        d = self.dissipation(qd)
         chol = torch.linalg.cholesky(H_nom + H)
-        rhs = (tau - bias_nom - c - g).unsqueeze(-1)
+        rhs = (tau - bias_nom - c - g - (0.0 if d is None else d)).unsqueeze(-1)
         return torch.cholesky_solve(rhs, chol).squeeze(-1)

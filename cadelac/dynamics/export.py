@@ -41,6 +41,8 @@ def delan_weights(model: Model | DeLaNWeights) -> DeLaNWeights:
             net.activation,
         )
 
+    gains = delan.friction_gains()
+    b, f = (None, None) if gains is None else (t.detach().cpu().double().numpy() for t in gains)
     return DeLaNWeights(
         nq=delan.nq,
         nz=delan.nz,
@@ -48,6 +50,9 @@ def delan_weights(model: Model | DeLaNWeights) -> DeLaNWeights:
         potential_scale=float(delan.potential_scale),
         inertia=mlp(delan.inertia_net),
         potential=mlp(delan.potential_net),
+        friction_viscous=b,
+        friction_coulomb=f,
+        friction_velocity=delan.friction_velocity,
     )
 
 

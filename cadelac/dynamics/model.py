@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from cadelac.config import bounded, check_fields, from_mapping
-from cadelac.delan.architecture import ACTIVATIONS
+from cadelac.delan.architecture import ACTIVATIONS, FRICTION_MODELS
 from cadelac.dynamics.delan import ResidualDeLaN
 from cadelac.dynamics.encoder import HistoryEncoder
 from cadelac.errors import ConfigError
@@ -43,6 +43,11 @@ class ModelConfig:
             and the 50 Hz MPC on such models oscillates on joint 7.
         lstm_hidden: units per LSTM layer.
         lstm_layers: stacked LSTM layers.
+        friction: ``"none"`` (the paper's residual) or ``"viscous_coulomb"``: a learned
+            per-joint term ``b ⊙ qd + f ⊙ tanh(qd / v_s)`` added to the residual
+            (:mod:`cadelac.delan.friction`; why: the Euler-Lagrange terms cannot dissipate,
+            so without it the context follows the joints' friction).
+        friction_velocity: its ``v_s`` [rad/s].
     """
 
     nq: int = bounded(7, ge=1, le=64)
@@ -53,9 +58,15 @@ class ModelConfig:
     eps: float = bounded(0.01, gt=0.0, le=100.0)
     lstm_hidden: int = bounded(10, ge=1, le=4096)
     lstm_layers: int = bounded(5, ge=1, le=64)
+    friction: str = "none"
+    friction_velocity: float = bounded(0.1, gt=0.0, le=100.0)
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.friction not in FRICTION_MODELS:
+            raise ConfigError(
+                f"model.friction must be one of {FRICTION_MODELS}, got {self.friction!r}"
+            )
         if not self.hidden:
             raise ConfigError("model.hidden must list at least one layer width")
         if self.activation not in ACTIVATIONS:
@@ -91,7 +102,13 @@ class ContextualDeLaN(nn.Module):
             config.n_features, config.lstm_hidden, config.lstm_layers, config.nz
         )
         self.delan = ResidualDeLaN(
-            config.nq, config.nz, config.hidden, config.activation, config.eps
+            config.nq,
+            config.nz,
+            config.hidden,
+            config.activation,
+            config.eps,
+            friction=config.friction,
+            friction_velocity=config.friction_velocity,
         )
         # Per-joint scale of tau_res [N·m]: the loss is normalised by it (joints weigh alike).
         self.register_buffer("tau_res_scale", torch.ones(config.nq))

@@ -18,6 +18,7 @@ CONFIGS = {
     "paper": ModelConfig(),
     "softplus-3-layers": ModelConfig(nz=3, hidden=(8, 6, 5), activation="softplus"),
     "one-hidden": ModelConfig(nz=2, hidden=(9,)),
+    "friction": ModelConfig(nz=3, hidden=(8, 6), friction="viscous_coulomb"),
 }
 
 
@@ -63,7 +64,9 @@ def test_kernels_match_the_casadi_export(name: str, build: BuildOptions) -> None
         )
         H, n = (np.array(v) for v in kernels.terms(qv, qdv, zv, theta))
         H_ref = np.array(ex.H_res(qv, zv, theta))
-        n_ref = np.array(ex.c_res(qv, qdv, zv, theta) + ex.g_res(qv, zv, theta))
+        n_ref = np.array(
+            ex.c_res(qv, qdv, zv, theta) + ex.g_res(qv, zv, theta) + ex.d_res(qdv, theta)
+        )
         np.testing.assert_allclose(H, H_ref, atol=1e-12 * max(1.0, np.abs(H_ref).max()))
         np.testing.assert_allclose(n, n_ref, atol=1e-12 * max(1.0, np.abs(n_ref).max()))
         J = np.array(kernels.jacobian(qv, qdv, av, zv, theta))
@@ -72,11 +75,13 @@ def test_kernels_match_the_casadi_export(name: str, build: BuildOptions) -> None
         np.testing.assert_allclose(J, J_ref, atol=1e-11 * max(1.0, np.abs(J_ref).max()))
 
 
-def test_kernel_jacobian_against_finite_differences(build: BuildOptions) -> None:
-    ex = _export(CONFIGS["paper"], seed=3)
+@pytest.mark.parametrize("name", ["paper", "friction"])
+def test_kernel_jacobian_against_finite_differences(name: str, build: BuildOptions) -> None:
+    ex = _export(CONFIGS[name], seed=3)
     kernels, _ = load_kernel(ex.architecture, build)
     rng = np.random.default_rng(2)
-    q, qd, a, z = rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), rng.normal(size=10)
+    nz = CONFIGS[name].nz
+    q, qd, a, z = rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), rng.normal(size=nz)
 
     def tau(x: np.ndarray) -> np.ndarray:
         H, n = kernels.terms(x[:7], x[7:], z, ex.theta)

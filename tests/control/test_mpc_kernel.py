@@ -20,16 +20,26 @@ def build(tmp_path_factory: pytest.TempPathFactory) -> BuildOptions:
 
 
 @pytest.mark.parametrize(
-    ("weights", "projection"),
-    [("parameter", "none"), ("constant", "none"), ("parameter", "flange")],
+    ("weights", "projection", "friction"),
+    [
+        ("parameter", "none", "none"),
+        ("constant", "none", "none"),
+        ("parameter", "flange", "none"),
+        ("parameter", "none", "viscous_coulomb"),
+    ],
 )
 def test_compiled_mpc_with_the_kernels_matches_the_sx_model(
-    weights: str, projection: str, build: BuildOptions, tmp_path: Path
+    weights: str, projection: str, friction: str, build: BuildOptions, tmp_path: Path
 ) -> None:
-    """The kernel path (compiled) and the SX path (CasADi's VM) give the same torques."""
+    """The kernel path (compiled) and the SX path (CasADi's VM) give the same torques, with
+    and without the residual's friction term."""
     nominal = NominalModel(get_robot("panda"))
     torch.manual_seed(4)
-    res = export_residual(ContextualDeLaN(ModelConfig()))
+    model = ContextualDeLaN(ModelConfig(friction=friction))
+    if model.delan.friction_coulomb_raw is not None:
+        with torch.no_grad():  # softplus(0.5) = 0.97 N·m, about the FR3 Coulomb friction
+            model.delan.friction_coulomb_raw.fill_(0.5)
+    res = export_residual(model)
     z = np.random.default_rng(0).normal(size=10)
     ctrls = {
         kind: cadelac_mpc(

@@ -3,6 +3,8 @@ parametric functions bound to them (no torch)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from delan_test_support import weights
@@ -46,3 +48,48 @@ def test_parametric_functions_bound_to_the_weights_match_the_constant_ones(act: 
     )
     with pytest.raises(ConfigError):
         par.bind(weights(1, act, nq=2))
+
+
+def test_friction_gains_ride_at_the_end_of_theta() -> None:
+    """With the friction term, theta ends with b then f; without, the paper's layout and key
+    are unchanged (so compiled caches of earlier models stay valid)."""
+    w = weights()
+    b, f = np.array([0.21, 0.0, 0.3]), np.array([1.137, 0.44, 0.0])
+    wf = dataclasses.replace(w, friction_viscous=b, friction_coulomb=f, friction_velocity=0.05)
+    arch, arch_f = w.architecture, wf.architecture
+    assert "friction" not in arch.key()
+    assert "friction=viscous_coulomb:0.05" in arch_f.key()
+    theta = wf.flat()
+    assert theta.shape == (arch_f.n_theta,) == (arch.n_theta + 6,)
+    np.testing.assert_array_equal(theta[: arch.n_theta], w.flat())
+    np.testing.assert_array_equal(theta[-6:], np.r_[b, f])
+    back = DeLaNWeights.from_flat(arch_f, theta)
+    assert back.architecture == arch_f
+    np.testing.assert_array_equal(back.flat(), theta)
+    # d~ = b qd + f tanh(qd / v_s), in both forms of the functions
+    qd = np.array([0.5, -0.02, 2.0])
+    expected = b * qd + f * np.tanh(qd / 0.05)
+    np.testing.assert_allclose(np.array(residual_casadi(wf).d_res(qd)).ravel(), expected)
+    par = parametric_residual_casadi(wf)
+    np.testing.assert_allclose(np.array(par.d_res(qd, par.theta)).ravel(), expected)
+    np.testing.assert_array_equal(np.array(residual_casadi(w).d_res(qd)).ravel(), 0.0)
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"friction_viscous": np.array([0.1, -0.1, 0.0])}, "viscous friction gains"),
+        ({"friction_coulomb": np.array([0.1, 0.1])}, "Coulomb friction gains"),
+        ({"friction_coulomb": None}, "both"),
+        ({"friction_velocity": 0.0}, "friction_velocity"),
+        ({"friction_velocity": float("nan")}, "friction_velocity"),
+    ],
+)
+def test_bad_friction_is_refused(change: dict, match: str) -> None:
+    good = {
+        "friction_viscous": np.full(3, 0.2),
+        "friction_coulomb": np.full(3, 0.5),
+        "friction_velocity": 0.1,
+    }
+    with pytest.raises(ConfigError, match=match):
+        dataclasses.replace(weights(), **{**good, **change}).architecture  # noqa: B018

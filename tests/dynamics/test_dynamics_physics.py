@@ -27,6 +27,22 @@ def delan() -> ResidualDeLaN:
     return model
 
 
+@pytest.fixture(scope="module")
+def delan_friction() -> ResidualDeLaN:
+    """The same with the friction term, its gains near the FR3's (0.21 N·m·s/rad, ~0.5 N·m)."""
+    torch.manual_seed(0)
+    model = ResidualDeLaN(NQ, NZ, friction="viscous_coulomb").double()
+    g = torch.Generator().manual_seed(11)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.5 * torch.randn(p.shape, generator=g, dtype=p.dtype))
+        assert model.friction_viscous_raw is not None and model.friction_coulomb_raw is not None
+        model.friction_viscous_raw.fill_(-1.45)  # softplus: 0.21
+        model.friction_coulomb_raw.copy_(torch.linspace(-1.0, 0.5, NQ, dtype=torch.float64))
+    model.potential_scale.fill_(5.0)
+    return model
+
+
 def _batch(B: int, seed: int) -> tuple[torch.Tensor, ...]:
     g = torch.Generator().manual_seed(seed)
     q = 2.0 * torch.rand(B, NQ, generator=g, dtype=torch.float64) - 1.0
@@ -68,8 +84,13 @@ def test_coriolis_matrix_is_consistent_and_passive(delan: ResidualDeLaN) -> None
     assert N.abs().max() > 1e-3  # and is not trivially zero
 
 
-def test_energy_balance_along_a_trajectory(delan: ResidualDeLaN) -> None:
-    """qd^T tau_res = d/dt (T~ + V~) for the residual Lagrangian alone."""
+@pytest.mark.parametrize("with_friction", [False, True])
+def test_energy_balance_along_a_trajectory(
+    delan: ResidualDeLaN, delan_friction: ResidualDeLaN, with_friction: bool
+) -> None:
+    """qd^T tau_res = d/dt (T~ + V~) + qd^T d~ with qd^T d~ >= 0: the Euler-Lagrange part
+    conserves energy, the friction term only ever dissipates it."""
+    delan = delan_friction if with_friction else delan
     g = torch.Generator().manual_seed(4)
     a, w, phi = (torch.rand(NQ, generator=g, dtype=torch.float64) for _ in range(3))
     q0 = torch.randn(NQ, generator=g, dtype=torch.float64)
@@ -89,13 +110,23 @@ def test_energy_balance_along_a_trajectory(delan: ResidualDeLaN) -> None:
     power = (qd * delan(q, qd, qdd, z)).sum(-1)
     h = 1e-5
     dE_dt = (energy(t + h) - energy(t - h)) / (2 * h)
-    torch.testing.assert_close(power, dE_dt, rtol=1e-6, atol=1e-6)
+    d = delan.dissipation(qd)
+    assert (d is None) != with_friction
+    dissipated = torch.zeros_like(power) if d is None else (qd * d).sum(-1)
+    torch.testing.assert_close(power - dissipated, dE_dt, rtol=1e-6, atol=1e-6)
+    if with_friction:
+        assert (qd * d).min() >= 0.0 and dissipated.min() > 0.1  # per joint, and in total
     assert power.abs().max() > 1.0  # a non-trivial exchange of energy was checked
 
 
+@pytest.mark.parametrize("with_friction", [False, True])
 def test_inverse_then_forward_dynamics_round_trip(
-    delan: ResidualDeLaN, panda_nominal: NominalModel
+    delan: ResidualDeLaN,
+    delan_friction: ResidualDeLaN,
+    panda_nominal: NominalModel,
+    with_friction: bool,
 ) -> None:
+    delan = delan_friction if with_friction else delan
     q, qd, qdd, z = _batch(8, 5)
     qn, qdn, qddn = (x.numpy() for x in (q, qd, qdd))
     tau_nom = torch.from_numpy(panda_nominal.rnea_batch(qn, qdn, qddn))

@@ -55,3 +55,29 @@ def test_runtime_encoder_matches_the_training_encoder() -> None:
     bad[3, 2] = np.nan
     with pytest.raises(ConfigError, match="NaN"):
         rt.encode(bad)
+
+
+def test_friction_term_persists_and_older_payloads_load(tmp_path) -> None:
+    """A model with the friction term saves and loads its gains; a payload written before
+    the key existed loads as the paper's residual; a bad setting is refused in one line."""
+    torch.manual_seed(1)
+    m = ContextualDeLaN(ModelConfig(friction="viscous_coulomb", friction_velocity=0.05))
+    assert m.delan.friction_viscous_raw is not None
+    with torch.no_grad():
+        m.delan.friction_viscous_raw.fill_(-1.45)
+    path = tmp_path / "model.pt"
+    torch.save({"model": m.to_payload(), "epoch": 1}, path)
+    loaded = load_model(path, dtype=torch.float64)
+    gains = loaded.delan.friction_gains()
+    assert gains is not None and loaded.delan.friction_velocity == 0.05
+    torch.testing.assert_close(
+        gains[0], torch.full((7,), 0.2107, dtype=torch.float64), atol=1e-4, rtol=0
+    )
+    old = _model().to_payload()
+    for key in ("friction", "friction_velocity"):
+        del old["config"][key]
+    assert ContextualDeLaN.from_payload(old).delan.friction_gains() is None
+    with pytest.raises(ConfigError, match=r"model\.friction must be one of"):
+        ModelConfig(friction="stribeck")
+    with pytest.raises(ConfigError, match="friction_velocity"):
+        ModelConfig(friction_velocity=-0.1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -12,10 +14,11 @@ from cadelac.dynamics import ContextualDeLaN, ModelConfig, delan_weights, export
 CFG = ModelConfig()
 
 
-@pytest.fixture(scope="module")
-def model() -> ContextualDeLaN:
+@pytest.fixture(scope="module", params=["none", "viscous_coulomb"])
+def model(request: pytest.FixtureRequest) -> ContextualDeLaN:
+    """The paper's residual, and the same with the friction term (random gains)."""
     torch.manual_seed(0)
-    m = ContextualDeLaN(CFG)
+    m = ContextualDeLaN(dataclasses.replace(CFG, friction=request.param))
     g = torch.Generator().manual_seed(21)
     with torch.no_grad():
         for p in m.delan.parameters():
@@ -42,6 +45,7 @@ def test_functions_have_named_inputs_and_outputs(model: ContextualDeLaN) -> None
     assert ex.H_res.name_in() == ["q", "z"] and ex.H_res.name_out() == ["H"]
     assert ex.c_res.name_in() == ["q", "qd", "z"] and ex.c_res.name_out() == ["c"]
     assert ex.g_res.name_in() == ["q", "z"] and ex.g_res.name_out() == ["g"]
+    assert ex.d_res.name_in() == ["qd"] and ex.d_res.name_out() == ["d"]
     assert all(f.is_a("SXFunction") for f in ex.functions())
     assert (ex.nq, ex.nz) == (7, 10)
     assert export_residual(model, prefix="m1_").tau_res.name() == "m1_tau_res"
@@ -51,7 +55,11 @@ def test_values_match_torch(model: ContextualDeLaN) -> None:
     ex = export_residual(model)
     for q, qd, qdd, z in _points(5, 0):
         H, c, g = model.delan.terms(_t(q), _t(qd), _t(z))
+        d = model.delan.dissipation(_t(qd))
         tau = model.delan(_t(q), _t(qd), _t(qdd), _t(z))
+        d_ref = np.zeros(7) if d is None else d[0].numpy()
+        np.testing.assert_allclose(np.array(ex.d_res(qd)).ravel(), d_ref, atol=1e-12, rtol=0)
+        assert (d is None) or np.abs(d_ref).min() > 1e-3
         np.testing.assert_allclose(np.array(ex.H_res(q, z)), H[0].numpy(), atol=1e-9, rtol=0)
         np.testing.assert_allclose(
             np.array(ex.c_res(q, qd, z)).ravel(), c[0].numpy(), atol=1e-9, rtol=0

@@ -13,6 +13,10 @@
  *      = Ld y + L yd - 1/2 grad_q |y|^2,    y = L^T qd,  yd = Ld^T qd,  Ld = dL/dq . qd
  *   g~ = grad_q V~,    V~ = s_V MLP_V(x)
  *
+ * With FRICTION, n~ also carries the friction term d~ = b * qd + f * tanh(qd / VS)
+ * (cadelac.delan.friction; b, f: theta's last 2 NQ entries), and J~ its diagonal qd-block
+ * b + f (1 - tanh^2(qd / VS)) / VS.
+ *
  * Ld is one forward tangent of the inertia MLP along xd = [-sin q * qd, cos q * qd, 0],
  * grad_q |y|^2 one reverse sweep with the adjoint d(|y|^2 / 2)/dL_ij = y_j qd_i, and g~ one
  * reverse sweep of the potential MLP: five dense passes, as loops over contiguous columns
@@ -39,6 +43,8 @@ typedef double real;
 #define NIN ${n_in}
 #define NL ${n_tril}
 #define EPS ${eps}
+#define FRICTION ${friction}
+#define VS ${friction_velocity}
 #define MAXW ${max_width}
 #define MAXL ${max_layers}
 #define NI_LAYERS ${inertia_layers}
@@ -211,6 +217,9 @@ int ${kernel}(const real** arg, real** res, casadi_int* iw, real* w, int mem) {
   for (int k = 0; k < NQ; ++k) n[k] -= -sq[k] * gx[k] + cq[k] * gx[NQ + k];
   mlp_reverse(NP_LAYERS, NP_W, Wp, dp, &scale, gx, 2 * NQ);
   for (int k = 0; k < NQ; ++k) res[1][k] = n[k] + (-sq[k] * gx[k] + cq[k] * gx[NQ + k]);
+#if FRICTION
+  for (int k = 0; k < NQ; ++k) res[1][k] += th[1 + k] * qd[k] + th[1 + NQ + k] * tanh(qd[k] / VS);
+#endif
   return 0;
 }
 
@@ -462,6 +471,12 @@ int ${kernel}_jac(const real** arg, real** res, casadi_int* iw, real* w, int mem
   mlp_reverse_jac(NP_LAYERS, NP_W, Wp, Dp, Ep, Ap, &scale, 0, gx, GX);
   x_to_q(sq, cq, gx, GX, gq, GQ);
   for (int i = 0; i < NQ * NQ; ++i) J[i] += GQ[i];
+#if FRICTION
+  for (int k = 0; k < NQ; ++k) {  /* d d~/d qd: diagonal */
+    const real t = tanh(qd[k] / VS);
+    J[k + (NQ + k) * NQ] += th[1 + k] + th[1 + NQ + k] * (1.0 - t * t) / VS;
+  }
+#endif
 #undef LT_T
 #undef LT_N
   return 0;
