@@ -196,6 +196,14 @@ def test_version_flag() -> None:
         (["collect", "--workers", "0"], "--workers must be >= 1"),
         (["train", "--data", "d.h5", "--set", "model.eps=-1"], "train.model.eps must be > 0"),
         (["train", "--data", "d.h5", "--set", "lr=[1"], "--set lr: cannot read the value"),
+        (
+            ["train", "--data", "d.h5", "--set", "model.friction=stribeck"],
+            "model.friction must be one of ('none', 'viscous_coulomb')",
+        ),
+        (
+            ["train", "--data", "d.h5", "--set", "model.friction_velocity=0"],
+            "train.model.friction_velocity must be > 0",
+        ),
         (["demo", "--workers", "-2"], "--workers must be >= 1"),
     ],
 )
@@ -245,6 +253,23 @@ def test_paper_literal_config_is_the_papers_formulation() -> None:
     assert train.epochs == 3000
     mpc = from_mapping(MPCSettings, load_yaml_config(Path("paper-literal"), "eval")["mpc"])
     assert mpc.residual_projection == "none" and mpc.torque_cost == "absolute"
-    # The project's defaults differ on these (the deviations the config undoes).
-    assert TrainConfig().model.eps != 0.1 and MPCSettings().torque_cost != "absolute"
-    assert TrainConfig().inertia_penalty > 0 and TrainConfig().self_motion_penalty > 0
+    # Since issue 13 the defaults are the paper's in collect and train; the MPC's torque
+    # cost on u - u_ref is the one deviation left, and the only one this config undoes.
+    assert collect.lqr == CollectConfig().lqr
+    assert train == resolve_config("paper")
+    assert MPCSettings().torque_cost == "feedforward"
+    assert dataclasses.replace(MPCSettings(), torque_cost="absolute") == mpc
+
+
+def test_deviations_config_is_the_projects_earlier_defaults() -> None:
+    from cadelac_cli.collect import build_config
+    from cadelac_cli.common import load_yaml_config
+
+    collect = build_config(load_yaml_config(Path("deviations"), "collect"), {})
+    assert collect.lqr.position_weight == 1.0e4 and collect.lqr.velocity_weight == 100.0
+    train = resolve_config("quick", load_yaml_config(Path("deviations"), "train"))
+    assert train.model.eps == 0.01
+    assert (train.inertia_penalty, train.self_motion_penalty) == (1e-3, 1.0)
+    assert dataclasses.replace(
+        train, model=resolve_config("quick").model, inertia_penalty=0.0, self_motion_penalty=0.0
+    ) == resolve_config("quick")

@@ -5,8 +5,10 @@
 #
 #   cadelac benchmark bench/specs/paper.yaml --run main=R --out runs/benchmark/paper
 #
-# R: `cadelac collect --out paper_realistic.h5` then
-#    `cadelac train --data paper_realistic.h5 --run R --preset quick`.
+# R: `cadelac collect --config deviations --out paper_realistic.h5` then
+#    `cadelac train --config deviations --data paper_realistic.h5 --run R --preset quick`
+#    (the README's tables were measured with the project's defaults before issue 13, which
+#    `--config deviations` restores; without it the commands train the current defaults).
 description: realistic-world benchmark of the README (600 chirp episodes, lemniscate, pick-place)
 world: realistic
 horizon: 12

@@ -15,12 +15,13 @@ virtual acceleration ``w`` [rad/s²]. The control law is
 constant, one step costs one RNEA (a few µs) and the nominal closed loop has the same poles
 in every configuration.
 
-Deviation from the paper's table (tests/control/test_lqr.py checks the resulting
-tracking): with ``Q_LQR = 100 I_14`` taken literally on ``[e_qd, e_q]`` the
-position pole sits at 1 rad/s and a payload drifts the wrist by 1–3 rad; in torque units the
-wrist gains come out below 3 N·m/rad and joint 7 spins freely under an offset payload. We
-keep ``100`` on the velocity error and weight the position error by ``100 / (0.1 s)² = 1e4``
-(the same weight on ``e_q / 0.1 s``), which puts the position pole near 10 rad/s. ``H_d``
+The default is the paper's ``Q_LQR = 100 I_14`` on ``[e_qd, e_q]`` (tests/control/test_lqr.py
+checks the resulting tracking). Its position pole sits at 1 rad/s; in the ideal world (no
+rotor inertia, no friction) a payload then drifts the wrist by 1–3 rad and joint 7 spins
+freely under an offset payload, so the project weighted the position error by
+``100 / (0.1 s)² = 1e4`` until issue 13 (``--config deviations``; the position pole near
+10 rad/s). In the realistic world the paper's weights collect without a diverged episode and
+their data train models at least as good (README, "The defaults"). ``H_d``
 is the nominal inertia with its diagonal floored at ``inertia_floor`` [kg·m²] (default 1.5x the
 smallest diagonal entry at the home pose, 0.01 kg·m² on the Panda): the bare
 joint-7 inertia (≈0.007 kg·m²) turns payload torques of several N·m into large accelerations
@@ -42,10 +43,14 @@ from cadelac.robot.nominal import NominalModel
 
 @dataclass(frozen=True)
 class LQRConfig:
-    """Weights of the data-collection LQR (paper: 100, 0.05)."""
+    """Weights of the data-collection LQR: the paper's ``Q = 100 I``, ``R = 0.05 I``.
+
+    The project weighted positions by 1e4 until issue 13 (``--config deviations``), for a
+    tighter tracking of the excitation in the ideal world.
+    """
 
     velocity_weight: float = bounded(100.0, gt=0.0)  # on e_qd [(rad/s)^-2]
-    position_weight: float = bounded(1.0e4, gt=0.0)  # on e_q [rad^-2]
+    position_weight: float = bounded(100.0, gt=0.0)  # on e_q [rad^-2]
     r_weight: float = bounded(0.05, gt=0.0)  # on the virtual acceleration [(rad/s²)^-2]
     # [kg·m²]; None: 1.5x the smallest inertia diagonal at the home pose (Panda: 0.01, joint
     # 7's 0.0067; FR3: 0.003, joint 7's 0.002). Above ~3x the unloaded loop goes unstable.

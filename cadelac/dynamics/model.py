@@ -37,10 +37,11 @@ class ModelConfig:
         n_history: history length n_h [samples], the samples before the current step.
         hidden: hidden widths of both DeLaN MLPs.
         activation: MLP activation.
-        eps: Cholesky diagonal offset (diag L >= eps, so H~ is positive definite). 0.01, not
-            the paper's 0.1: with 0.1 the floor H~_ii >= 0.0121 kg·m² alone is 1.7x the
-            Panda's joint-7 inertia, i.e. a residual that can never say "no extra inertia",
-            and the 50 Hz MPC on such models oscillates on joint 7.
+        eps: Cholesky diagonal offset (diag L >= eps, so H~ is positive definite); the
+            paper's 0.1. Its floor ``H~_ii >= eps²`` = 0.01 kg·m² is small beside the
+            realistic arm's joint inertia (rotor inertia alone: 0.074 kg·m² on joints 5-7).
+            In the ideal world (no rotor inertia) it is 1.7x the Panda's joint-7 inertia, and
+            the project used 0.01 there (``--config deviations``).
         lstm_hidden: units per LSTM layer.
         lstm_layers: stacked LSTM layers.
         friction: ``"none"`` (the paper's residual) or ``"viscous_coulomb"``: a learned
@@ -55,7 +56,7 @@ class ModelConfig:
     n_history: int = bounded(15, ge=1, le=1000)
     hidden: tuple[int, ...] = bounded((30, 20), ge=1, le=8192)
     activation: str = "tanh"
-    eps: float = bounded(0.01, gt=0.0, le=100.0)
+    eps: float = bounded(0.1, gt=0.0, le=100.0)
     lstm_hidden: int = bounded(10, ge=1, le=4096)
     lstm_layers: int = bounded(5, ge=1, le=64)
     friction: str = "none"

@@ -71,9 +71,12 @@ class TrainConfig:
         max_train_windows: use at most this many training windows (0: all), for smoke runs.
         inertia_penalty: weight λ of the prior "the residual inertia is small" added to the
             loss, ``λ mean_b sum_i (H~_ii / h_i)²`` with ``h_i`` the nominal inertia diagonal
-            averaged over the training configurations. Without it the data barely constrain
-            H~ where accelerations are small, and the learned H~ on the wrist can exceed the
-            joint's own inertia on the unloaded arm, which destabilises the 50 Hz MPC.
+            averaged over the training configurations. 0 (the paper: no prior) by default.
+            Why it exists: in the ideal world (no rotor inertia) the data barely constrain H~
+            where accelerations are small, and the learned H~ on the wrist can exceed the
+            joint's own inertia on the unloaded arm, which destabilises the 50 Hz MPC; the
+            project used 1e-3 there (``--config deviations``). In the realistic world it
+            buys nothing measurable (README, "The defaults").
         self_motion_penalty: weight μ of the physical prior "a payload adds no inertia in
             the arm's self-motion direction", ``μ mean_b (nᵀ H~ n / h_n)²`` with ``n`` the
             unit null-space direction of the EE Jacobian at the sample's q and
@@ -81,7 +84,9 @@ class TrainConfig:
             (:meth:`cadelac.robot.NominalModel.self_motion_batch`). Why: where joints 1 and
             3 are nearly coaxial h_n is an order of magnitude smaller than elsewhere;
             learned inertia along n then outweighs the true one several times over and the
-            50 Hz MPC oscillates and can diverge on joints 1/3. 0 disables.
+            50 Hz MPC oscillates and can diverge on joints 1/3 (measured in the ideal world;
+            the project used 1.0 there, ``--config deviations``). 0 (the paper: no prior)
+            by default.
         context_lead: the largest lead ``D`` [samples] between the end of the encoder's
             history and the sample whose residual the model is fitted to: each window and
             epoch draws its lead ``d`` uniformly from ``0 .. D``, so the fit is
@@ -109,8 +114,8 @@ class TrainConfig:
     threads: int = bounded(2, ge=1, le=1024)
     val_batch_size: int = bounded(8192, ge=1, le=1 << 24)
     max_train_windows: int = bounded(0, ge=0)
-    inertia_penalty: float = bounded(1e-3, ge=0.0, le=1e6)
-    self_motion_penalty: float = bounded(1.0, ge=0.0, le=1e6)
+    inertia_penalty: float = bounded(0.0, ge=0.0, le=1e6)
+    self_motion_penalty: float = bounded(0.0, ge=0.0, le=1e6)
     context_lead: int = bounded(0, ge=0, le=100_000)
     compile: str = "auto"
 

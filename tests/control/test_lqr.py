@@ -1,7 +1,10 @@
 """The data-collection LQR: a stable discrete gain, good unloaded tracking, bounded with payloads.
 
-Tracking bounds asserted here (Panda, 50 Hz, paper excitation, measured values in brackets):
-unloaded max |q - q_ref| < 0.05 rad [0.011] and RMS < 0.01 rad [0.002]; with 4 kg at the
+Tracking bounds asserted here (Panda, 50 Hz, paper excitation, measured values in brackets).
+The default (the paper's Q = 100 I) in the realistic world, unloaded: max |q - q_ref| < 0.35 rad
+[0.229] and RMS < 0.1 rad [0.070] (its 1 rad/s position pole lets friction drift the joints),
+no torque saturated. The project's earlier weights (position 1e4, ``--config deviations``) in
+the ideal world: unloaded max < 0.05 rad [0.011] and RMS < 0.01 rad [0.002]; with 4 kg at the
 corners of the ±0.3 m CoM cube over 10 s the loop only has to stay bounded (|qd| < 20 rad/s,
 finite, not diverged) with every torque inside the limits: a 4 kg point mass 0.3-0.5 m from
 the flange needs 12-20 N·m of static wrist torque, above the Panda's 12 N·m wrist limit, so
@@ -24,6 +27,8 @@ from cadelac.sim import ArmSim, SimConfig
 from cadelac.trajectories import sample_excitation
 
 DT = 0.02  # [s], the paper's 50 Hz
+#: The project's data-collection weights before issue 13 (``cadelac/configs/deviations.yaml``).
+DEVIATIONS = LQRConfig(velocity_weight=100.0, position_weight=1.0e4)
 
 
 def closed_loop_matrix(nq: int, dt: float, K: np.ndarray) -> np.ndarray:
@@ -35,8 +40,8 @@ def closed_loop_matrix(nq: int, dt: float, K: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize(
     "config",
-    [LQRConfig(), LQRConfig(velocity_weight=100.0, position_weight=100.0)],
-    ids=["default", "paper-literal"],
+    [LQRConfig(), DEVIATIONS],
+    ids=["default", "deviations"],
 )
 def test_gain_stabilises_discrete_double_integrator(config: LQRConfig) -> None:
     K = lqr_gain(7, DT, config)
@@ -49,11 +54,17 @@ def test_gain_stabilises_discrete_double_integrator(config: LQRConfig) -> None:
     assert K[0, 0] > 0 and K[0, 7] > 0
 
 
-def test_default_weights_put_position_pole_near_10_rad_per_s() -> None:
-    K = lqr_gain(1, DT, LQRConfig())
+def _slowest_rate(config: LQRConfig) -> float:
+    """The slowest continuous-time decay rate [1/s] of the closed loop's poles."""
+    K = lqr_gain(1, DT, config)
     poles = np.linalg.eigvals(closed_loop_matrix(1, DT, K))
-    rates = -np.log(np.abs(poles)) / DT  # continuous-time decay rates [1/s]
-    assert rates.min() > 5.0
+    return float((-np.log(np.abs(poles)) / DT).min())
+
+
+def test_position_poles_of_the_paper_and_the_deviations() -> None:
+    assert LQRConfig() == LQRConfig(velocity_weight=100.0, position_weight=100.0, r_weight=0.05)
+    assert 0.5 < _slowest_rate(LQRConfig()) < 2.0  # the paper's Q: about 1 rad/s
+    assert _slowest_rate(DEVIATIONS) > 5.0  # position 1e4: near 10 rad/s
 
 
 @pytest.mark.parametrize("kwargs", [{"r_weight": 0.0}, {"inertia_floor": -1.0}], ids=str)
@@ -71,7 +82,7 @@ def test_torque_is_computed_torque_law_and_clamped(panda_nominal: NominalModel) 
     expected = panda_nominal.mass_matrix(q) @ v + panda_nominal.nonlinear_effects(q, qd)
     np.testing.assert_allclose(ctrl(q, qd, q_ref, qd_ref, qdd_ref), expected, atol=1e-9)
     # A huge error saturates every joint exactly at its limit.
-    tau = ctrl(q, qd, q_ref + 10.0, qd_ref, qdd_ref)
+    tau = ctrl(q, qd, q_ref + 1.0e3, qd_ref, qdd_ref)
     np.testing.assert_array_equal(np.abs(tau), panda_nominal.spec.tau_limit)
 
 
@@ -81,12 +92,29 @@ def track(
     payload: Payload,
     seed: int,
     samples: int,
-    config: LQRConfig | None = None,
+    config: LQRConfig = DEVIATIONS,
+    world: str = "ideal",
 ):  # type: ignore[no-untyped-def]
-    sim = ArmSim(spec, SimConfig(world="ideal"), nominal=nominal)
+    if world != "ideal":
+        nominal = NominalModel.for_world(spec, world)
+    sim = ArmSim(spec, SimConfig(world=world), nominal=nominal)  # type: ignore[arg-type]
     ctrl = ComputedTorqueLQR(nominal, DT, config)
     traj = sample_excitation(spec, np.random.default_rng(seed))
     return run_episode(sim, nominal, ctrl, traj, payload, samples, env_id=0, traj_id=0, seed=seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_default_unloaded_tracking_in_the_realistic_world(
+    panda_spec: RobotSpec, panda_nominal: NominalModel, seed: int
+) -> None:
+    out = track(
+        panda_spec, panda_nominal, Payload(), seed, 500, config=LQRConfig(), world="realistic"
+    )
+    err = out.record.q - out.record.q_ref
+    assert np.abs(err).max() < 0.35  # [rad]
+    assert np.sqrt((err**2).mean()) < 0.1  # [rad]
+    assert not out.diverged
+    assert out.saturated_fraction == 0.0
 
 
 @pytest.mark.parametrize("seed", [0, 1])

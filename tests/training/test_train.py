@@ -218,7 +218,7 @@ def test_config_layers_and_validation() -> None:
         1024,
         5e-4,
         15,
-        0.01,  # deliberately below the paper's 0.1, see ModelConfig.eps
+        0.1,  # the paper's (0.01 with --config deviations)
     )
     assert cfg.model.hidden == (30, 20) and (cfg.model.lstm_layers, cfg.model.lstm_hidden) == (
         5,
@@ -238,7 +238,7 @@ def test_config_layers_and_validation() -> None:
 
 def test_run_directory_contents(dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
-    result = train(dataset, run, _cfg())
+    result = train(dataset, run, _cfg(inertia_penalty=1e-3))  # a prior term to add up
     for name in ("config.yaml", "meta.json", "metrics.csv", "loss_curve.png", "train_results.json"):
         assert (run / name).is_file(), name
     assert (run / "loss_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -260,14 +260,14 @@ def test_run_directory_contents(dataset: Path, tmp_path: Path) -> None:
     for row in csv.DictReader((run / "metrics.csv").open()):
         terms = [float(row[f"train_{k}"]) for k in objective_module.LOSS_TERMS]
         assert sum(terms) == pytest.approx(float(row["train_loss"]), rel=1e-5)
-        assert terms[0] > 0 and terms[1] > 0  # the default config has the inertia prior on
+        assert terms[0] > 0 and terms[1] > 0  # the fit, and the inertia prior set above
     # Checkpoints are weights-only loadable and export to CasADi.
     state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert state["epoch"] == 2 and state["batch"] == 0
     ex = export_residual(load_model(run))
     assert np.array(ex.tau_res(np.zeros(7), np.zeros(7), np.zeros(7), np.zeros(2))).shape == (7, 1)
     with pytest.raises(RunDirError, match="--resume"):
-        train(dataset, run, _cfg())
+        train(dataset, run, _cfg(inertia_penalty=1e-3))
 
 
 def test_training_learns_the_payload_residual(dataset: Path, tmp_path: Path) -> None:
