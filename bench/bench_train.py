@@ -7,7 +7,8 @@ Usage::
     .venv/bin/python bench/bench_train.py --device cuda   # where present
 
 One step is what ``cadelac train`` runs per batch (batch gather and noise excluded): encoder,
-objective with both inertia priors, backward, Adam. Four variants, timed in the same
+objective with both inertia priors (off in today's defaults, on with ``--config deviations``;
+timed with them, the dearer form), backward, Adam. Four variants, timed in the same
 process and interleaved round by round (this VM's 2 vCPUs are shared, so single blocks vary
 a lot; the median over rounds is reported):
 

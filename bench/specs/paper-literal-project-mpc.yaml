@@ -1,7 +1,8 @@
 # The MPC half of the paper-literal ablation: the same episodes as paper-literal.yaml, every
 # MPC in the project's form (the torque cost on u - u_ref, no flange projection), with the
-# paper-literal model. Beside paper-literal.yaml it says what the MPC's form alone buys; the
-# training's deviations are the difference to the defaults' model under the same MPC.
+# paper-literal model. Beside paper-literal.yaml it says what the MPC's form alone buys. Since
+# issue 13 this MPC form is the defaults' and the paper-literal training is the defaults', so
+# this spec is also the defaults' benchmark on 100 chirp episodes.
 #
 #   cadelac benchmark bench/specs/paper-literal-project-mpc.yaml --run literal=R --out OUT
 #

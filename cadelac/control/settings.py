@@ -70,7 +70,7 @@ class MPCSettings:
             values at the RK4 points. The torques stay close to ``"exact"`` and the tracking
             error about the same (``bench/bench_sensitivity.py --run runs/demo/run``).
         residual_inertia_scale: factor ``beta`` on the learned inertia inside the MPC's model,
-            ``(H + beta H~) qdd = tau - c - g - c~ - g~`` (1 = the paper). Underestimating an
+            ``(H + beta H~) qdd = tau - c - g - c~ - g~ - d~`` (1 = the paper). Underestimating an
             inertia only slows the response; overestimating it by more than the true inertia
             makes a 50 Hz loop oscillate with growing amplitude, which a context-conditioned
             H~ learned from few payloads can do for light payloads.

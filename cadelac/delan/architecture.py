@@ -62,7 +62,11 @@ class DeLaNArchitecture:
     def __post_init__(self) -> None:
         if self.friction not in FRICTION_MODELS:
             raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {self.friction!r}")
-        if not (math.isfinite(self.friction_velocity) and self.friction_velocity > 0.0):
+        if self.friction == "none":
+            # v_s means nothing without the term: one canonical value, so that two equal
+            # networks compare (and cache) equal whatever v_s their configs carried.
+            object.__setattr__(self, "friction_velocity", 0.1)
+        elif not (math.isfinite(self.friction_velocity) and self.friction_velocity > 0.0):
             raise ConfigError(
                 f"friction_velocity must be a finite number > 0 [rad/s], "
                 f"got {self.friction_velocity}"
@@ -99,7 +103,7 @@ class DeLaNArchitecture:
             f"inertia={list(self.inertia.widths)}:{self.inertia.activation} "
             f"potential={list(self.potential.widths)}:{self.potential.activation}"
         )
-        # Only with friction, so that the paper's architecture keeps its key (and caches).
+        # Only with friction, so that the paper's architecture keeps its key.
         if self.has_friction:
             key += f" friction={self.friction}:{self.friction_velocity!r}"
         return key

@@ -11,6 +11,8 @@ torch model (values and Jacobians).
 
 from __future__ import annotations
 
+import torch
+
 from cadelac.delan.architecture import DeLaNArchitecture
 from cadelac.delan.functions import (
     ParametricResidualCasadi,
@@ -41,8 +43,14 @@ def delan_weights(model: Model | DeLaNWeights) -> DeLaNWeights:
             net.activation,
         )
 
-    gains = delan.friction_gains()
-    b, f = (None, None) if gains is None else (t.detach().cpu().double().numpy() for t in gains)
+    # The gains from the raw parameters widened to float64 (softplus in float64, not in the
+    # model's dtype), so that a float32 checkpoint exports what its parameters say exactly.
+    b = f = None
+    beta, phi = delan.friction_viscous_raw, delan.friction_coulomb_raw
+    if beta is not None and phi is not None:
+        b, f = (
+            torch.nn.functional.softplus(r.detach().cpu().double()).numpy() for r in (beta, phi)
+        )
     return DeLaNWeights(
         nq=delan.nq,
         nz=delan.nz,

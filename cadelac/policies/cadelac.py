@@ -3,8 +3,9 @@
 At every step the residual history ``(q, qd, tau - tau_nom)`` of the last ``n_h`` samples
 is encoded into the context ``z_k`` (low-passed at ``z_cutoff_hz``,
 :class:`~cadelac.online.context.ContextEstimator`) and held over the horizon of the model
-``(H + H~(q, z)) qdd = tau - c - g - c~(q, qd, z) - g~(q, z)``. The residual it predicts is
-``H~ qdd + c~ + g~`` at the ``z_k`` used for that step, exactly as the MPC uses it
+``(H + H~(q, z)) qdd = tau - c - g - c~(q, qd, z) - g~(q, z) - d~(qd)`` (``d~``: the
+friction term, zero without one). The residual it predicts is ``H~ qdd + c~ + g~ + d~`` at the
+``z_k`` used for that step, exactly as the MPC uses it
 (projection and inertia scale included).
 """
 

@@ -51,13 +51,15 @@ def test_parametric_functions_bound_to_the_weights_match_the_constant_ones(act: 
 
 
 def test_friction_gains_ride_at_the_end_of_theta() -> None:
-    """With the friction term, theta ends with b then f; without, the paper's layout and key
-    are unchanged (so compiled caches of earlier models stay valid)."""
+    """With the friction term, theta ends with b then f; without, the paper's layout and
+    architecture key are unchanged, and v_s does not tell two such architectures apart."""
     w = weights()
     b, f = np.array([0.21, 0.0, 0.3]), np.array([1.137, 0.44, 0.0])
     wf = dataclasses.replace(w, friction_viscous=b, friction_coulomb=f, friction_velocity=0.05)
     arch, arch_f = w.architecture, wf.architecture
     assert "friction" not in arch.key()
+    other = dataclasses.replace(w, friction_velocity=0.5).architecture  # v_s without the term
+    assert other == arch and other.key() == arch.key()
     assert "friction=viscous_coulomb:0.05" in arch_f.key()
     theta = wf.flat()
     assert theta.shape == (arch_f.n_theta,) == (arch.n_theta + 6,)

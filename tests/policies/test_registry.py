@@ -50,7 +50,7 @@ def test_each_policy_declares_its_options() -> None:
         "cadelac": ("mpc", "z_cutoff_hz"),
         "ekf": ("mpc", "ekf"),
         "ekf-paper": ("mpc", "ekf"),
-        "lqr": (),
+        "lqr": ("lqr",),
         "nominal": ("mpc",),
         "oracle": ("mpc",),
         "rls": ("mpc", "rls"),
@@ -61,7 +61,8 @@ def test_each_policy_declares_its_options() -> None:
     ("name", "options", "expect"),
     [
         ("nominal", {"foo": 1}, "unknown --option 'foo' for nominal; valid: mpc"),
-        ("lqr", {"mpc": {}}, "valid: none (it takes no options)"),
+        ("lqr", {"mpc": {}}, "unknown --option 'mpc' for lqr; valid: lqr"),
+        ("lqr", {"lqr": {"position_weight": -1.0}}, "position_weight must be > 0"),
         ("nominal", {"mpc": {"bogus": 1}}, "unknown --option mpc key 'bogus'"),
         ("ekf", {"mpc": {"horizon": 3}}, "horizon and dt are the deploy loop's"),
         ("oracle", {"mpc": 3}, "must be a mapping"),
@@ -90,6 +91,17 @@ def test_good_options_pass() -> None:
         "cadelac", {"mpc": {"qp_mode": "robust"}, "z_cutoff_hz": 25}, dt=0.02, horizon=12
     )
     check_policy_options("lqr", None, dt=0.02, horizon=12)
+    check_policy_options("lqr", {"lqr": {"position_weight": 1e4}}, dt=0.02, horizon=12)
+
+
+def test_the_lqr_option_sets_the_gains() -> None:
+    """``-o lqr.position_weight=1e4`` gives the project's earlier, stiffer baseline."""
+    paper = make_policy("lqr", PolicyContext(NOMINAL, 0.02, 12))
+    stiff = make_policy(
+        "lqr", PolicyContext(NOMINAL, 0.02, 12, options={"lqr": {"position_weight": 1e4}})
+    )
+    k_paper, k_stiff = (p._lqr.K[0, 7] for p in (paper, stiff))  # type: ignore[attr-defined]
+    assert k_stiff > 5.0 * k_paper > 0.0
 
 
 def test_make_policy_checks_the_options_before_building() -> None:

@@ -6,7 +6,7 @@
  * cadelac.delan.weights.DeLaNWeights.flat), so one compiled kernel serves every trained model
  * of the architecture.
  *
- * ${kernel}(q, qd, z, theta) -> (H~ (NQ, NQ), n~ = c~ + g~ (NQ)), with x = [cos q, sin q, z]:
+ * ${kernel}(q, qd, z, theta) -> (H~ (NQ, NQ), n~ = c~ + g~ [+ d~] (NQ)), x = [cos q, sin q, z]:
  *
  *   raw = MLP_L(x),  L_ii = softplus(raw_i) + EPS,  L_ij = raw_k (strictly lower),  H~ = L L^T
  *   c~ = dH~/dt qd - 1/2 grad_q (qd^T H~ qd)
@@ -22,7 +22,7 @@
  * reverse sweep of the potential MLP: five dense passes, as loops over contiguous columns
  * that gcc vectorises.
  *
- * ${kernel}_jac(q, qd, a, z, theta) -> J~ = d(H~ a + c~ + g~)/d(q, qd) (NQ, 2 NQ), exact: the
+ * ${kernel}_jac(q, qd, a, z, theta) -> J~ = d(H~ a + n~)/d(q, qd) (NQ, 2 NQ), exact: the
  * same passes carried forward in the NQ directions of q (forward-over-forward for L, Ld;
  * forward-over-reverse for the Hessians of |y|^2 / 2 and V~), then, with L_m = dL/dq_m,
  *
@@ -248,7 +248,7 @@ int ${kernel}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, ca
   return 0;
 }
 
-/* ---- The Jacobian J~ = d(H~ a + c~ + g~)/d(q, qd), exact (forward-over-forward and
+/* ---- The Jacobian J~ = d(H~ a + n~)/d(q, qd), exact (forward-over-forward and
    forward-over-reverse in the NQ directions of q). ---- */
 
 /* Y[:, m] = W[:, :n_in] B[:, m] for m < NQ (B column-major, leading dimension n_in). */
