@@ -235,7 +235,7 @@ def test_config_that_cannot_be_stored_is_refused_before_the_run(tmp_path: Path) 
             ["--controller", "nominal", "-o", "foo=1"],
             "unknown --option 'foo' for nominal; valid: mpc",
         ),
-        (["--controller", "lqr", "-o", "mpc={}"], "valid: none"),
+        (["--controller", "lqr", "-o", "mpc={}"], "valid: lqr"),
         (["--controller", "nominal", "-o", "mpc={bogus: 1}"], "unknown --option mpc key 'bogus'"),
         (["--controller", "nominal", "-o", "mpc={horizon: 3}"], "horizon and dt are the deploy"),
         (["--controller", "nominal", "-o", "mpc=3"], "must be a mapping"),

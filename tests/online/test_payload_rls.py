@@ -87,15 +87,17 @@ def test_converges_in_the_realistic_world_under_the_lqr(
     panda_spec: RobotSpec, nominal: NominalModel
 ) -> None:
     """Closed loop at 50 Hz with the realistic world's armature, friction and sensor noise
-    (q 1e-4 rad, qd 5e-3 rad/s): after 6 s of the excitation reference the mass is within 5 %
-    and the payload's inertia ΔH within 15 % (Frobenius, at the final state)."""
+    (q 1e-4 rad, qd 5e-3 rad/s), under the data collection's default LQR (the paper's weights):
+    after 8 s of the excitation reference the mass is within 5 % [1.5 %] and the payload's
+    inertia ΔH within 15 % [9.6 %] (Frobenius, at the final state). (After 6 s: 15.2 %; the
+    earlier, stiffer LQR tracked closer and had 7 % then.)"""
     sim_cfg = SimConfig(world="realistic")
     sim = ArmSim(panda_spec, sim_cfg, nominal=nominal, seed=3)
     dt = sim_cfg.control_dt
     payload = Payload(2.5, (0.1, 0.05, 0.12))
     traj = sample_excitation(panda_spec, np.random.default_rng(4))
     lqr = ComputedTorqueLQR(nominal, dt)
-    steps = round(6.0 / dt)
+    steps = round(8.0 / dt)
     t = np.arange(steps) * dt
     q_ref, qd_ref, qdd_ref = traj.evaluate(t)
     sim.reset(q_ref[0], qd_ref[0], payload)
