@@ -20,6 +20,21 @@ ACTIVATIONS = ("tanh", "softplus")
 FRICTION_MODELS = ("none", "viscous_coulomb")
 
 
+def check_friction(friction: str, friction_velocity: float) -> None:
+    """Refuse an unknown friction model, or a ``v_s`` that is not finite and > 0 where the
+    term is on.
+
+    Raises:
+        ConfigError: naming the bad setting.
+    """
+    if friction not in FRICTION_MODELS:
+        raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {friction!r}")
+    if friction != "none" and not (math.isfinite(friction_velocity) and friction_velocity > 0.0):
+        raise ConfigError(
+            f"friction_velocity must be a finite number > 0 [rad/s], got {friction_velocity}"
+        )
+
+
 @dataclass(frozen=True)
 class MLPArchitecture:
     """Layer widths ``(n_in, hidden..., n_out)`` and the hidden activation of one MLP."""
@@ -60,17 +75,11 @@ class DeLaNArchitecture:
     friction_velocity: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.friction not in FRICTION_MODELS:
-            raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {self.friction!r}")
+        check_friction(self.friction, self.friction_velocity)
         if self.friction == "none":
             # v_s means nothing without the term: one canonical value, so that two equal
             # networks compare (and cache) equal whatever v_s their configs carried.
             object.__setattr__(self, "friction_velocity", 0.1)
-        elif not (math.isfinite(self.friction_velocity) and self.friction_velocity > 0.0):
-            raise ConfigError(
-                f"friction_velocity must be a finite number > 0 [rad/s], "
-                f"got {self.friction_velocity}"
-            )
 
     @property
     def has_friction(self) -> bool:

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from cadelac.delan.architecture import FRICTION_MODELS, DeLaNArchitecture, MLPArchitecture
+from cadelac.delan.architecture import DeLaNArchitecture, MLPArchitecture, check_friction
 from cadelac.delan.layout import n_tril, tril_layout
 from cadelac.dynamics.mlp import JacobianMLP
 from cadelac.errors import ConfigError
@@ -101,10 +101,7 @@ class ResidualDeLaN(nn.Module):
             raise ConfigError(f"Cholesky diagonal offset eps must be > 0, got {eps}")
         if not potential_scale > 0.0:
             raise ConfigError(f"potential_scale must be > 0, got {potential_scale}")
-        if friction not in FRICTION_MODELS:
-            raise ConfigError(f"friction must be one of {FRICTION_MODELS}, got {friction!r}")
-        if not (math.isfinite(friction_velocity) and friction_velocity > 0.0):
-            raise ConfigError(f"friction_velocity must be > 0 [rad/s], got {friction_velocity}")
+        check_friction(friction, friction_velocity)
         self.nq, self.nz, self.eps = nq, nz, float(eps)
         self.friction, self.friction_velocity = friction, float(friction_velocity)
         self.friction_viscous_raw: nn.Parameter | None = None
