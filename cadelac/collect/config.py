@@ -14,7 +14,7 @@ from typing import Any
 from cadelac.config import bounded, check_fields, from_mapping
 from cadelac.control.lqr import LQRConfig
 from cadelac.errors import ConfigError
-from cadelac.robot.spec import available_robots
+from cadelac.robot.spec import available_robots, get_robot
 from cadelac.sim.world import SimConfig
 from cadelac.trajectories.excitation import ExcitationConfig
 
@@ -24,6 +24,7 @@ MAX_ENVS = 100_000
 MAX_TRAJS = 10_000
 MAX_DURATION = 3600.0  # [s]
 MAX_SAMPLES = 200_000_000
+MAX_DITHER = 100.0  # [N·m], above every joint's torque limit
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,16 @@ class CollectConfig:
         mass_range: payload mass bounds [kg].
         com_range: per-axis bounds of the payload CoM in the EE frame [m].
         val_fraction: share of payload environments held out for validation.
+        torque_dither: per-joint standard deviation [N·m] of a white Gaussian torque added
+            to the LQR's command at every control step (held for the step, before the
+            clamp): persistent excitation, as in system identification. ``()`` (the
+            default, the paper) adds none; else one value per joint. Why: a smooth
+            reference makes the next acceleration predictable from the encoder's history,
+            so the context can carry the payload's inertial torque ``ΔH qdd`` as a bias, and
+            the only unpredictable part of the measured ``qdd`` is sensor noise, which
+            produces no torque; the fit then shrinks ``H~`` towards zero
+            (``bench/bench_inertia.py``). A dither's acceleration is new at every step, so
+            only ``H~ qdd`` can explain its torque.
         sim, excitation, lqr: sub-configurations.
     """
 
@@ -52,6 +63,7 @@ class CollectConfig:
     mass_range: tuple[float, float] = bounded((0.0, 4.0), ge=0.0, le=50.0)
     com_range: tuple[float, float] = bounded((-0.3, 0.3), ge=-1.0, le=1.0)
     val_fraction: float = bounded(0.1, ge=0.0, lt=1.0)
+    torque_dither: tuple[float, ...] = bounded((), ge=0.0, le=MAX_DITHER)
     sim: SimConfig = field(default_factory=SimConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     lqr: LQRConfig = field(default_factory=LQRConfig)
@@ -73,6 +85,12 @@ class CollectConfig:
             raise ConfigError(f"mass_range is inverted: {self.mass_range}")
         if self.com_range[0] > self.com_range[1]:
             raise ConfigError(f"com_range is inverted: {self.com_range}")
+        nq = len(get_robot(self.robot).joint_names)
+        if self.torque_dither and len(self.torque_dither) != nq:
+            raise ConfigError(
+                f"torque_dither needs one value per joint ({nq} for {self.robot}), got "
+                f"{len(self.torque_dither)}: {list(self.torque_dither)}"
+            )
         if self.total_samples > MAX_SAMPLES:
             raise ConfigError(
                 f"{len(self.env_ids)} environments × {self.trajs} trajectories × "

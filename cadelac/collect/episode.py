@@ -22,6 +22,9 @@ from cadelac.robot.payload import Payload
 from cadelac.sim.world import ArmSim, Measurement
 from cadelac.trajectories.excitation import FourierTrajectory
 
+#: The dither's seed stream within an episode (the simulator's noise uses spawn key 1).
+_DITHER_STREAM = 2
+
 
 class EpisodeOutcome(NamedTuple):
     record: EpisodeRecord
@@ -40,8 +43,14 @@ def run_episode(
     env_id: int,
     traj_id: int,
     seed: int,
+    dither: np.ndarray | None = None,
 ) -> EpisodeOutcome:
     """Simulate ``samples`` control steps tracking ``trajectory`` with ``payload`` attached.
+
+    ``dither`` (nq,) [N·m]: the standard deviation of a white Gaussian torque added to the
+    command at each step before the clamp
+    (:attr:`~cadelac.collect.config.CollectConfig.torque_dither`), drawn from its own stream
+    of ``seed``; the recorded ``tau`` is the torque applied, dither included.
 
     The episode diverges on :data:`~cadelac.closed_loop.COLLECT_DIVERGENCE`; a diverged
     episode is dropped upstream, and its record is padded to ``samples`` (the last state
@@ -54,10 +63,20 @@ def run_episode(
 
     limit = controller.tau_limit
     saturated = 0
+    kicks = (
+        None
+        if dither is None or not np.any(dither)
+        else np.random.default_rng(
+            np.random.SeedSequence(seed, spawn_key=(_DITHER_STREAM,))
+        ).standard_normal((samples, len(dither)))
+        * dither
+    )
 
     def control(k: int, meas: Measurement, tau_prev: np.ndarray | None) -> np.ndarray:
         nonlocal saturated
         u = controller(meas.q, meas.qd, q_ref[k], qd_ref[k], qdd_ref[k])
+        if kicks is not None:
+            u = np.clip(u + kicks[k], -limit, limit)
         saturated += bool((np.abs(u) >= limit).any())
         return u
 

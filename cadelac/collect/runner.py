@@ -84,6 +84,7 @@ def collect_env(config: CollectConfig, env_id: int) -> EnvResult:
     nominal = NominalModel.for_world(spec, config.sim.world)
     controller = ComputedTorqueLQR(nominal, config.sim.control_dt, config.lqr)
     payload = env_payload(config, env_id)
+    dither = np.asarray(config.torque_dither, dtype=float) if config.torque_dither else None
     episodes: list[EpisodeRecord] = []
     diverged = 0
     saturated = 0.0
@@ -105,6 +106,7 @@ def collect_env(config: CollectConfig, env_id: int) -> EnvResult:
             env_id=env_id,
             traj_id=traj_id,
             seed=seed,
+            dither=dither,
         )
         saturated += out.saturated_fraction
         if out.diverged:

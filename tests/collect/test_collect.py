@@ -134,6 +134,39 @@ def test_unloaded_residual_is_only_the_convention_in_the_ideal_world() -> None:
     assert min(rms[1], rms[2]) > 5 * rms[0]
 
 
+def test_torque_dither_is_in_the_applied_torque_and_the_physics(
+    panda_nominal: NominalModel,
+) -> None:
+    """The dither is part of the applied torque: the data keeps its conventions (the true
+    acceleration is the loaded model's forward dynamics under the recorded ``tau``), the
+    torque differs from the undithered run by about the dither's size, the acceleration
+    jumps from step to step, and a zero dither is the paper's data to the bit."""
+    ideal = SimConfig(world="ideal")
+    dither = (2.0, 2.0, 2.0, 2.0, 0.3, 0.3, 0.3)
+    plain = collect_env(small(envs=1, trajs=1, sim=ideal), 1).episodes[0]
+    zero = collect_env(small(envs=1, trajs=1, sim=ideal, torque_dither=(0.0,) * 7), 1)
+    np.testing.assert_array_equal(zero.episodes[0].tau, plain.tau)
+    cfg = small(envs=1, trajs=1, sim=ideal, torque_dither=dither)
+    ep = collect_env(cfg, 1).episodes[0]
+    loaded = panda_nominal.with_payload(env_payload(cfg, 1))
+    for k in (0, 10, 49):
+        np.testing.assert_allclose(
+            ep.qdd_true[k], loaded.aba(ep.q[k], ep.qd[k], ep.tau[k]), rtol=1e-8, atol=1e-8
+        )
+    np.testing.assert_allclose(ep.tau_res, ep.tau - ep.tau_nom, atol=1e-12)
+    # The LQR reacts to the dither's effect, so tau differs by more than the first kick only
+    # after a step; its size per joint is the dither's (within a factor, 50 samples).
+    first = np.abs(ep.tau[0] - plain.tau[0])
+    assert np.all(first > 0) and np.all(first < 5 * np.asarray(dither))
+    # Step-to-step change of the acceleration: white kicks make it several times larger.
+    jump = np.abs(np.diff(ep.qdd_true, axis=0)).mean(axis=0)
+    jump_plain = np.abs(np.diff(plain.qdd_true, axis=0)).mean(axis=0)
+    assert np.all(jump > 3 * jump_plain)
+    # Deterministic: the same seed draws the same dither.
+    again = collect_env(cfg, 1).episodes[0]
+    np.testing.assert_array_equal(again.tau, ep.tau)
+
+
 def test_episode_seeds_distinct_and_stored(small_dataset: tuple[Path, CollectConfig]) -> None:
     path, cfg = small_dataset
     with open_dataset(path) as ds:
@@ -253,6 +286,9 @@ def test_bad_output_and_workers(tmp_path: Path) -> None:
         {"robot": "no-such-arm"},
         {"val_fraction": 1.0},
         {"seed": -1},
+        {"torque_dither": (1.0, 1.0)},  # not one per joint
+        {"torque_dither": (-1.0,) * 7},
+        {"torque_dither": (float("nan"),) * 7},
     ],
     ids=str,
 )
