@@ -22,8 +22,13 @@ the median over all samples of all environments, beside the estimated and true m
 
 It also prints the decomposition of the residual torque that explains the result: the RMS of
 the payload's inertial torque ``ΔH qdd``, of its whole rigid-body torque, of what is left
-(friction and sensor noise) and of ``qdd`` itself, per joint; ``--scenario lemniscate`` adds the
-RMS acceleration of an evaluation scenario's reference for comparison.
+(friction and sensor noise) and of ``qdd`` itself, per joint; then the RMS change of the true
+acceleration from one sample to the next (at most what is new in ``qdd`` for a context that saw
+the samples before) beside the RMS difference between the measured ``qdd`` (the step's mean
+acceleration from noisy velocities) and the true one at the sample; the velocity noise alone
+contributes ``sqrt(2) σ_qd / dt`` to it, an acceleration that produces no torque;
+``--scenario lemniscate`` adds the RMS acceleration of an evaluation scenario's reference for
+comparison.
 """
 
 from __future__ import annotations
@@ -81,7 +86,8 @@ def main() -> None:
     by_env: dict[int, list] = {}
     for ep in episodes:
         by_env.setdefault(ep.env_id, []).append(ep)
-    shares, decomp, masses = [], {k: [] for k in ("tau", "dhqdd", "rb", "qdd")}, []
+    keys = ("tau", "dhqdd", "rb", "qdd", "step", "meas")
+    shares, decomp, masses = [], {k: [] for k in keys}, []
     for env, eps in sorted(by_env.items()):
         true = nominal.with_payload(Payload(eps[0].payload_mass, tuple(eps[0].payload_com)))
         # Per episode: regressor rows (nq, p), targets (nq,) and q of every used sample.
@@ -100,6 +106,9 @@ def main() -> None:
                 decomp["dhqdd"].append(dH @ qdd)
                 decomp["rb"].append(true.rnea(q, qd, qdd) - nominal.rnea(q, qd, qdd))
                 decomp["qdd"].append(qdd)
+                decomp["meas"].append(qdd - ep.qdd_true[k])
+                if k > 0:
+                    decomp["step"].append(ep.qdd_true[k] - ep.qdd_true[k - 1])
             per_episode.append((rows, rhs, qs))
         if args.window > 0:
             fits = [
@@ -142,6 +151,8 @@ def main() -> None:
     t.add_row("RMS payload RNEA [N·m]", *(f"{x:.2f}" for x in _rms(D["rb"])))
     t.add_row("RMS rest (friction, noise)", *(f"{x:.2f}" for x in _rms(D["rest"])))
     t.add_row("RMS qdd [rad/s²]", *(f"{x:.2f}" for x in _rms(D["qdd"])))
+    t.add_row("RMS qdd_true[k] - qdd_true[k-1]", *(f"{x:.2f}" for x in _rms(D["step"])))
+    t.add_row("RMS qdd - qdd_true", *(f"{x:.2f}" for x in _rms(D["meas"])))
     t.add_row("LS share ΔH^_ii/ΔH_ii (median)", *(f"{x:.2f}" for x in share))
     con.print(t)
     for name in args.scenario:
