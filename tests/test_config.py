@@ -247,6 +247,7 @@ def test_paper_literal_config_is_the_papers_formulation() -> None:
     collect = build_config(load_yaml_config(Path("paper-literal"), "collect"), {})
     assert (collect.lqr.velocity_weight, collect.lqr.position_weight) == (100.0, 100.0)
     assert collect.lqr.r_weight == 0.05
+    assert collect.torque_dither == ()  # the paper's LQR command, nothing added
     train = resolve_config("paper", load_yaml_config(Path("paper-literal"), "train"))
     assert train.model.eps == 0.1
     assert train.inertia_penalty == 0.0 and train.self_motion_penalty == 0.0

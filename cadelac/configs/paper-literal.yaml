@@ -4,7 +4,7 @@
 # what this file changes is the MPC's torque cost; the other keys say the paper's values
 # explicitly, so that the file keeps meaning the paper whatever the defaults become:
 #   collect: the LQR's Q = diag(100 * 1_14) (as the defaults; `--config deviations`: 1e4 on
-#            positions);
+#            positions), no torque dither on its command (as the defaults);
 #   train:   Cholesky offset eps = 0.1, no inertia prior, no self-motion prior (as the
 #            defaults; `--config deviations`: 0.01 and both priors);
 #   eval:    the residual without the flange projection, the torque cost on u itself
@@ -15,6 +15,7 @@
 #   cadelac eval    --config paper-literal ...
 # Each command reads its own section; flags and --set still win over it.
 collect:
+  torque_dither: []
   lqr:
     velocity_weight: 100.0
     position_weight: 100.0
