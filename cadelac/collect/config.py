@@ -44,13 +44,15 @@ class CollectConfig:
         torque_dither: per-joint standard deviation [N·m] of a white Gaussian torque added
             to the LQR's command at every control step (held for the step, before the
             clamp): persistent excitation, as in system identification. ``()`` (the
-            default, the paper) adds none; else one value per joint. Why: a smooth
-            reference makes the next acceleration predictable from the encoder's history,
-            so the context can carry the payload's inertial torque ``ΔH qdd`` as a bias, and
-            the only unpredictable part of the measured ``qdd`` is sensor noise, which
-            produces no torque; the fit then shrinks ``H~`` towards zero
+            default, the paper) adds none; else one value per joint. Why: along a smooth
+            reference the next acceleration is nearly the last one, so the context can carry
+            the payload's inertial torque ``ΔH qdd`` as a bias, and what is new in each
+            measured ``qdd`` is as much sensor noise (no torque) as motion
+            (``bench/bench_identifiability.py``); the fit then shrinks ``H~`` towards zero
             (``bench/bench_inertia.py``). A dither's acceleration is new at every step, so
-            only ``H~ qdd`` can explain its torque.
+            only ``H~ qdd`` can explain its torque. Measured (README, "Persistent
+            excitation"): 4 N·m on joints 1-4 and 0.6 N·m on 5-7 multiply the learned
+            inertia share 3-13x, without better tracking; not a default.
         sim, excitation, lqr: sub-configurations.
     """
 
