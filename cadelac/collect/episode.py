@@ -65,7 +65,7 @@ def run_episode(
     saturated = 0
     kicks = (
         None
-        if dither is None or not np.any(dither)
+        if dither is None
         else np.random.default_rng(
             np.random.SeedSequence(seed, spawn_key=(_DITHER_STREAM,))
         ).standard_normal((samples, len(dither)))

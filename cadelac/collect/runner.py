@@ -84,7 +84,8 @@ def collect_env(config: CollectConfig, env_id: int) -> EnvResult:
     nominal = NominalModel.for_world(spec, config.sim.world)
     controller = ComputedTorqueLQR(nominal, config.sim.control_dt, config.lqr)
     payload = env_payload(config, env_id)
-    dither = np.asarray(config.torque_dither, dtype=float) if config.torque_dither else None
+    # An all-zero dither is none: the paper's data, to the bit (no draw, no re-clamp).
+    dither = np.asarray(config.torque_dither, dtype=float) if any(config.torque_dither) else None
     episodes: list[EpisodeRecord] = []
     diverged = 0
     saturated = 0.0
