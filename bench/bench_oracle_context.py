@@ -1,0 +1,226 @@
+"""Is the missing inertia the encoder's fault or the residual network's? An oracle context.
+
+Usage::
+
+    .venv/bin/python bench/bench_oracle_context.py --data DATA.h5 --probe PROBE.h5 \\
+        [--run RUN] [--epochs 120] [--lr 3e-3] [--hidden 30 20] [--json OUT.json]
+
+Issue 13 asks the learned residual to keep >= 70 % of the payload's inertia
+(``bench/bench_inertia.py``), and ``bench/bench_identifiability.py`` shows that with a torque
+dither in the data the inertia is identifiable even from the encoder's 15-sample window. What
+the jointly trained model keeps is the product of two learned maps: the encoder's
+``z = E(history)`` must recover the payload, and the residual DeLaN's ``H~(q, z)`` must turn it
+into the 7 × 7 inertia of a point mass seen through the arm's kinematics. This trains the
+residual DeLaN alone, with the encoder replaced by the truth,
+
+    z = ((m, m c_x, m c_y, m c_z) - mean) / std      (the payload point mass, EE frame)
+
+with everything else as ``cadelac train`` does it: the paper's loss (no prior), the same noise
+augmentation (``var_qd`` on the DeLaN's qd, ``var_qdd`` on its qdd, ``var_tau`` on the target),
+Adam at ``--lr`` with batch ``--batch``, the best epoch by the validation loss. It then reports
+the share ``H~_ii / ΔH_ii`` per joint on ``--probe``'s validation states (payload >= 1 kg) as
+``bench_inertia.py`` measures it; with ``--run`` the jointly trained run's share on the same
+states is printed beside it. An oracle share near the run's says the residual network (its
+size, the data, the fit) is the limit; an oracle share far above it says the encoder is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import time
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
+from torch import Tensor
+
+from cadelac.dynamics.model import ContextualDeLaN, ModelConfig
+from cadelac.dynamics.runtime import MODEL_KEY
+from cadelac.evaluate.inertia import (
+    inertia_stats,
+    measure_inertia,
+    payload_delta_h,
+    sample_val_states,
+)
+from cadelac.io import open_dataset
+from cadelac.io.rundir import RunDir
+from cadelac.robot import NominalModel, get_robot
+from cadelac.training.config import NoiseConfig
+from cadelac.training.data import load_training_data
+from cadelac.training.noise import NoiseAugmenter
+from cadelac.training.objective import objective_terms
+
+
+def payload_rows(path: str, split: str) -> np.ndarray:
+    """Per sample of ``split`` (in ``load_arrays`` order) the payload ``(m, m c)`` (N, 4)."""
+    with open_dataset(path) as ds:
+        rows = []
+        for ep in ds.episodes(split):  # type: ignore[arg-type]
+            c = np.asarray(ep.payload_com, dtype=np.float64)
+            rows.append(np.tile(np.r_[ep.payload_mass, ep.payload_mass * c], (ep.num_samples, 1)))
+    return np.concatenate(rows)
+
+
+def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tensor:
+    return torch.from_numpy(((descriptor - mean) / std).astype(np.float32))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--data", required=True, help="training dataset")
+    ap.add_argument("--probe", required=True, help="dataset whose validation states are measured")
+    ap.add_argument("--run", help="a jointly trained run to compare on the same states")
+    ap.add_argument("--epochs", type=int, default=120)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[30, 20])
+    ap.add_argument("--eps", type=float, default=0.1)
+    ap.add_argument(
+        "--friction", action="store_true", help="with the learned friction term (model.friction)"
+    )
+    ap.add_argument("--no-noise", action="store_true", help="train without noise augmentation")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    if args.epochs < 1 or args.batch < 1 or not (math.isfinite(args.lr) and args.lr > 0):
+        ap.error("--epochs and --batch must be >= 1 and --lr a positive number")
+    torch.set_num_threads(args.threads)
+    console = Console(width=120)
+
+    with open_dataset(args.data) as ds:
+        robot, world = ds.attrs.robot, ds.attrs.world
+    spec = get_robot(robot)
+    mc = ModelConfig(
+        nq=spec.nq,
+        nz=4,
+        hidden=tuple(args.hidden),
+        eps=args.eps,
+        friction="viscous_coulomb" if args.friction else "none",
+    )
+    data = load_training_data(args.data, mc.nq, mc.n_history)
+    desc_train, desc_val = payload_rows(args.data, "train"), payload_rows(args.data, "val")
+    mean, std = desc_train.mean(0), desc_train.std(0) + 1e-9
+    z_train, z_val = oracle_z(desc_train, mean, std), oracle_z(desc_val, mean, std)
+
+    torch.manual_seed(args.seed)
+    model = ContextualDeLaN(mc)  # its encoder only holds the normalisation; z is the oracle
+    hmean, hstd = data.train.history_statistics()
+    model.fit_normalization(hmean, hstd, data.train.target_rms())
+    delan, scale = model.delan, model.tau_res_scale
+    augment = NoiseAugmenter(
+        NoiseConfig(enabled=not args.no_noise), torch.device("cpu"), torch.float32
+    )
+    opt = torch.optim.Adam(delan.parameters(), lr=args.lr)
+    train, val = data.train, data.val
+
+    def val_loss() -> float:
+        with torch.no_grad():
+            total, n = 0.0, 0
+            for a in range(0, len(val), 8192):
+                rows = val.targets[a : a + 8192]
+                b = val.batch(rows)
+                terms = objective_terms(
+                    delan,
+                    b.q,
+                    b.qd,
+                    b.qdd,
+                    z_val[rows],
+                    b.tau_res,
+                    scale,
+                    None,
+                    0.0,
+                    None,
+                    None,
+                    0.0,
+                )
+                total, n = total + float(terms[0]) * rows.numel(), n + rows.numel()
+        return total / n
+
+    best, best_epoch, best_state = math.inf, 0, copy.deepcopy(delan.state_dict())
+    gen = torch.Generator().manual_seed(args.seed)
+    t0 = time.perf_counter()
+    for epoch in range(args.epochs):
+        perm = train.targets[torch.randperm(len(train), generator=gen)]
+        measured = augment.noisy_features(train.features, gen)
+        for a in range(0, perm.numel(), args.batch):
+            rows = perm[a : a + args.batch]
+            b = augment(train.batch(rows, measured), gen)
+            opt.zero_grad(set_to_none=True)
+            terms = objective_terms(
+                delan, b.q, b.qd, b.qdd, z_train[rows], b.tau_res, scale, None, 0.0, None, None, 0.0
+            )
+            terms.sum().backward()
+            opt.step()
+        loss = val_loss()
+        if loss < best:
+            best, best_epoch, best_state = loss, epoch + 1, copy.deepcopy(delan.state_dict())
+        if (epoch + 1) % 10 == 0 or epoch == 0:
+            console.print(
+                f"epoch {epoch + 1}: val fit {loss:.4f} (best {best:.4f} at {best_epoch})"
+            )
+    delan.load_state_dict(best_state)
+    minutes = (time.perf_counter() - t0) / 60
+
+    states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
+    nominal = NominalModel.for_world(spec, world)
+    dH = payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com)
+    desc = np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
+    with torch.no_grad():
+        H = delan.mass_matrix(torch.from_numpy(states.q).float(), oracle_z(desc, mean, std))
+    oracle = inertia_stats(H.double().numpy(), dH)
+    joint = None
+    if args.run:
+        state = RunDir.open(args.run).load_checkpoint("best")  # weights_only=True inside
+        run_model = ContextualDeLaN.from_payload(state[MODEL_KEY]).to(torch.float64).eval()
+        joint = measure_inertia(run_model, args.probe, samples=args.samples).overall
+
+    table = Table(title=f"share H~_ii / ΔH_ii (median over {oracle.n_states} probe states)")
+    table.add_column("")
+    for i in range(spec.nq):
+        table.add_column(f"j{i + 1}", justify="right")
+    table.add_column("frob err", justify="right")
+    table.add_row(
+        f"oracle z (epoch {best_epoch})",
+        *(f"{x:.2f}" for x in oracle.share_median),
+        f"{oracle.frob_err_median:.2f}",
+    )
+    if joint is not None:
+        table.add_row(
+            "encoder (--run)",
+            *(f"{x:.2f}" for x in joint.share_median),
+            f"{joint.frob_err_median:.2f}",
+        )
+    console.print(
+        f"data {args.data} ({len(train)} training windows, world {world}); residual DeLaN "
+        f"hidden {tuple(args.hidden)}, eps {args.eps}, friction term {mc.friction}, "
+        f"{args.epochs} epochs at lr {args.lr}, "
+        f"noise {'off' if args.no_noise else 'on'}; {minutes:.1f} min"
+    )
+    console.print(table)
+    if args.json:
+        out = {
+            "data": args.data,
+            "probe": args.probe,
+            "epochs": args.epochs,
+            "lr": args.lr,
+            "hidden": args.hidden,
+            "friction": mc.friction,
+            "best_epoch": best_epoch,
+            "best_val_fit": best,
+            "oracle": oracle.to_json_dict(),
+            "run": args.run,
+            "joint": None if joint is None else joint.to_json_dict(),
+        }
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+        console.print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
