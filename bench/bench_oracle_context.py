@@ -22,6 +22,12 @@ the share ``H~_ii / ΔH_ii`` per joint on ``--probe``'s validation states (paylo
 ``bench_inertia.py`` measures it; with ``--run`` the jointly trained run's share on the same
 states is printed beside it. An oracle share near the run's says the residual network (its
 size, the data, the fit) is the limit; an oracle share far above it says the encoder is.
+
+``--supervised`` goes one step further: it fits ``H~(q, z)`` to the exact ``ΔH(q)`` of each
+training row (Pinocchio's CRBA, loaded minus nominal), ``mean ||H~ - ΔH||_F² / mean ||ΔH||_F²``,
+with no torque in the loss. What that keeps is what the network can represent of a point mass
+on unseen payloads; the gap from there to the torque-trained oracle is what fitting it through
+measured torques costs.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ from cadelac.io import open_dataset
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.training.config import NoiseConfig
-from cadelac.training.data import load_training_data
+from cadelac.training.data import WindowBatch, load_training_data
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import objective_terms
 
@@ -69,6 +75,18 @@ def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tenso
     return torch.from_numpy(((descriptor - mean) / std).astype(np.float32))
 
 
+def rows_delta_h(nominal: NominalModel, q: np.ndarray, descriptor: np.ndarray) -> Tensor:
+    """The payload's exact ``ΔH(q)`` (N, nq, nq) [kg·m²] at every row, from its ``(m, m c)``."""
+    mass = descriptor[:, 0]
+    com = np.divide(
+        descriptor[:, 1:],
+        mass[:, None],
+        out=np.zeros_like(descriptor[:, 1:]),
+        where=mass[:, None] > 0,
+    )
+    return torch.from_numpy(payload_delta_h(nominal, q, mass, com)).float()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", required=True, help="training dataset")
@@ -81,6 +99,12 @@ def main() -> None:
     ap.add_argument("--eps", type=float, default=0.1)
     ap.add_argument(
         "--friction", action="store_true", help="with the learned friction term (model.friction)"
+    )
+    ap.add_argument(
+        "--supervised",
+        action="store_true",
+        help="fit H~ to the exact ΔH (||H~ - ΔH||_F²) instead of the residual torque: what the "
+        "network can represent, without the torques' noise",
     )
     ap.add_argument("--no-noise", action="store_true", help="train without noise augmentation")
     ap.add_argument("--threads", type=int, default=1)
@@ -119,27 +143,31 @@ def main() -> None:
     opt = torch.optim.Adam(delan.parameters(), lr=args.lr)
     train, val = data.train, data.val
 
+    nominal = NominalModel.for_world(spec, world)
+    dH_train = dH_val = None
+    if args.supervised:  # the exact ΔH at every row: H~ is fitted to it, not to torques
+        dH_train, dH_val = (
+            rows_delta_h(nominal, ws.features[:, : mc.nq].double().numpy(), desc)
+            for ws, desc in ((data.train, desc_train), (data.val, desc_val))
+        )
+        dH_scale = float(dH_train[data.train.targets].square().sum((1, 2)).mean())
+
+    def loss_of(b: WindowBatch, rows: Tensor, z: Tensor, dH: Tensor | None) -> Tensor:
+        if dH is None:  # the paper's loss (no prior): the residual torque
+            terms = objective_terms(
+                delan, b.q, b.qd, b.qdd, z, b.tau_res, scale, None, 0.0, None, None, 0.0
+            )
+            return terms[0]
+        err = delan.mass_matrix(b.q, z) - dH[rows]
+        return err.square().sum((1, 2)).mean() / dH_scale
+
     def val_loss() -> float:
         with torch.no_grad():
             total, n = 0.0, 0
             for a in range(0, len(val), 8192):
                 rows = val.targets[a : a + 8192]
-                b = val.batch(rows)
-                terms = objective_terms(
-                    delan,
-                    b.q,
-                    b.qd,
-                    b.qdd,
-                    z_val[rows],
-                    b.tau_res,
-                    scale,
-                    None,
-                    0.0,
-                    None,
-                    None,
-                    0.0,
-                )
-                total, n = total + float(terms[0]) * rows.numel(), n + rows.numel()
+                loss = loss_of(val.batch(rows), rows, z_val[rows], dH_val)
+                total, n = total + float(loss) * rows.numel(), n + rows.numel()
         return total / n
 
     best, best_epoch, best_state = math.inf, 0, copy.deepcopy(delan.state_dict())
@@ -152,10 +180,7 @@ def main() -> None:
             rows = perm[a : a + args.batch]
             b = augment(train.batch(rows, measured), gen)
             opt.zero_grad(set_to_none=True)
-            terms = objective_terms(
-                delan, b.q, b.qd, b.qdd, z_train[rows], b.tau_res, scale, None, 0.0, None, None, 0.0
-            )
-            terms.sum().backward()
+            loss_of(b, rows, z_train[rows], dH_train).backward()
             opt.step()
         loss = val_loss()
         if loss < best:
@@ -168,7 +193,6 @@ def main() -> None:
     minutes = (time.perf_counter() - t0) / 60
 
     states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
-    nominal = NominalModel.for_world(spec, world)
     dH = payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com)
     desc = np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
     with torch.no_grad():
@@ -200,7 +224,9 @@ def main() -> None:
         f"data {args.data} ({len(train)} training windows, world {world}); residual DeLaN "
         f"hidden {tuple(args.hidden)}, eps {args.eps}, friction term {mc.friction}, "
         f"{args.epochs} epochs at lr {args.lr}, "
-        f"noise {'off' if args.no_noise else 'on'}; {minutes:.1f} min"
+        f"noise {'off' if args.no_noise else 'on'}, loss "
+        f"{'||H~ - ΔH||² (supervised)' if args.supervised else 'residual torque'}; "
+        f"{minutes:.1f} min"
     )
     console.print(table)
     if args.json:
@@ -211,6 +237,7 @@ def main() -> None:
             "lr": args.lr,
             "hidden": args.hidden,
             "friction": mc.friction,
+            "supervised": args.supervised,
             "best_epoch": best_epoch,
             "best_val_fit": best,
             "oracle": oracle.to_json_dict(),
