@@ -28,6 +28,14 @@ training row (Pinocchio's CRBA, loaded minus nominal), ``mean ||H~ - ΔH||_F² /
 with no torque in the loss. What that keeps is what the network can represent of a point mass
 on unseen payloads; the gap from there to the torque-trained oracle is what fitting it through
 measured torques costs.
+
+``--accel true`` trains on the simulator's acceleration at the sample time (``qdd_true``) and the
+residual ``tau - RNEA_nom(q, qd, qdd_true)`` instead of the 50 Hz forward difference of the
+measured velocity: with clean sensors that is the exact inverse dynamics at ``t_k``, so what it
+keeps above ``--accel measured`` is what the finite-difference acceleration (its noise, and the
+zero-order hold's mean over 20 ms) costs. No robot measures ``qdd_true``; it is a diagnosis.
+``--accel midpoint`` keeps the finite difference but pairs it with the step's mean state, which a
+robot does have (see :func:`accel_rows`).
 """
 
 from __future__ import annotations
@@ -71,6 +79,29 @@ def payload_rows(path: str, split: str) -> np.ndarray:
     return np.concatenate(rows)
 
 
+def accel_rows(
+    path: str, split: str, nominal: NominalModel, mode: str
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(q, qd, qdd, tau - RNEA_nom(q, qd, qdd))`` of ``split`` in ``load_arrays`` order.
+
+    ``mode="true"``: the measured state with the simulator's ``qdd_true``. ``"midpoint"``: the
+    forward difference ``qdd_k = (qd_{k+1} - qd_k) / dt`` (the mean acceleration the held
+    torque produced over the step) with the step's mean state ``((q_k + q_{k+1}) / 2,
+    (qd_k + qd_{k+1}) / 2)``, which the mean torque equals to second order in ``dt`` where the
+    state at ``t_k`` is first order; an episode's last row keeps its own state.
+    """
+    fields = ("q", "qd", "qdd_true" if mode == "true" else "qdd", "tau")
+    with open_dataset(path) as ds:
+        ep = ds.load_arrays(fields, split, dtype=np.float64)
+    q, qd, qdd, tau = (ep.arrays[f] for f in fields)
+    if mode == "midpoint":
+        nxt = np.arange(1, q.shape[0] + 1)
+        nxt[np.asarray(ep.offsets[1:]) - 1] -= 1  # an episode's last row: itself
+        q, qd = 0.5 * (q + q[nxt]), 0.5 * (qd + qd[nxt])
+    res = tau - nominal.rnea_batch(q, qd, qdd)
+    return tuple(torch.from_numpy(x).float() for x in (q, qd, qdd, res))  # type: ignore[return-value]
+
+
 def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tensor:
     return torch.from_numpy(((descriptor - mean) / std).astype(np.float32))
 
@@ -106,6 +137,14 @@ def main() -> None:
         help="fit H~ to the exact ΔH (||H~ - ΔH||_F²) instead of the residual torque: what the "
         "network can represent, without the torques' noise",
     )
+    ap.add_argument(
+        "--accel",
+        choices=("measured", "midpoint", "true"),
+        default="measured",
+        help="the acceleration to fit with: the dataset's finite difference at the sample's "
+        "state (measured), the same at the step's mean state (midpoint), or the simulator's "
+        "at the sample time (true, with its exact residual torque; a diagnosis)",
+    )
     ap.add_argument("--no-noise", action="store_true", help="train without noise augmentation")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
@@ -128,6 +167,11 @@ def main() -> None:
         friction="viscous_coulomb" if args.friction else "none",
     )
     data = load_training_data(args.data, mc.nq, mc.n_history)
+    nominal = NominalModel.for_world(spec, world)
+    if args.accel != "measured":  # swap in the rows and their residual before any statistics
+        for ws, split in ((data.train, "train"), (data.val, "val")):
+            q, qd, ws.qdd, res = accel_rows(args.data, split, nominal, args.accel)
+            ws.features[:] = torch.cat([q, qd, res], 1)
     desc_train, desc_val = payload_rows(args.data, "train"), payload_rows(args.data, "val")
     mean, std = desc_train.mean(0), desc_train.std(0) + 1e-9
     z_train, z_val = oracle_z(desc_train, mean, std), oracle_z(desc_val, mean, std)
@@ -143,7 +187,6 @@ def main() -> None:
     opt = torch.optim.Adam(delan.parameters(), lr=args.lr)
     train, val = data.train, data.val
 
-    nominal = NominalModel.for_world(spec, world)
     dH_train = dH_val = None
     if args.supervised:  # the exact ΔH at every row: H~ is fitted to it, not to torques
         dH_train, dH_val = (
@@ -224,7 +267,7 @@ def main() -> None:
         f"data {args.data} ({len(train)} training windows, world {world}); residual DeLaN "
         f"hidden {tuple(args.hidden)}, eps {args.eps}, friction term {mc.friction}, "
         f"{args.epochs} epochs at lr {args.lr}, "
-        f"noise {'off' if args.no_noise else 'on'}, loss "
+        f"noise {'off' if args.no_noise else 'on'}, acceleration {args.accel}, loss "
         f"{'||H~ - ΔH||² (supervised)' if args.supervised else 'residual torque'}; "
         f"{minutes:.1f} min"
     )
@@ -238,6 +281,7 @@ def main() -> None:
             "hidden": args.hidden,
             "friction": mc.friction,
             "supervised": args.supervised,
+            "accel": args.accel,
             "best_epoch": best_epoch,
             "best_val_fit": best,
             "oracle": oracle.to_json_dict(),

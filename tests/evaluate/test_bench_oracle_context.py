@@ -19,6 +19,7 @@ import pytest
 from cadelac.collect import CollectConfig, collect
 from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
+from cadelac.sim.world import SimConfig
 from cadelac.training.data import FIELDS
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "bench_oracle_context.py"
@@ -55,7 +56,16 @@ def test_payload_rows_follow_the_training_rows(data: Path) -> None:
     assert len({float(m) for m in rows[:, 0]}) == len({ep.env_id for ep in episodes})
 
 
-@pytest.mark.parametrize("mode", [[], ["--supervised"], ["--friction"]])
+@pytest.mark.parametrize(
+    "mode",
+    [
+        [],
+        ["--supervised"],
+        ["--friction"],
+        ["--accel", "true", "--no-noise"],
+        ["--accel", "midpoint"],
+    ],
+)
 def test_runs_end_to_end(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: list[str]
 ) -> None:
@@ -70,6 +80,69 @@ def test_runs_end_to_end(
     assert result["joint"] is None
     assert result["supervised"] == ("--supervised" in mode)
     assert result["friction"] == ("viscous_coulomb" if "--friction" in mode else "none")
+    assert result["accel"] == (mode[1] if "--accel" in mode else "measured")
+
+
+def test_true_accel_residual_is_the_payloads_inverse_dynamics(tmp_path: Path) -> None:
+    """In the ideal world with exact sensors, ``tau - RNEA_nom(q, qd, qdd_true)`` is the
+    payload's own inverse dynamics ``RNEA_loaded - RNEA_nom`` at ``qdd_true``, row by row (the
+    simulator's acceleration belongs to the torque held from the sample time), and the
+    unloaded arm's rows are zero."""
+    cfg = CollectConfig(
+        envs=2,
+        trajs=1,
+        duration=0.5,
+        mass_range=(1.5, 2.5),
+        val_fraction=0.0,
+        sim=SimConfig(world="ideal", q_noise_std=0.0, qd_noise_std=0.0),
+    )
+    collect(cfg, tmp_path / "ideal.h5", workers=1)
+    path = str(tmp_path / "ideal.h5")
+    script = _script()
+    nominal = NominalModel.for_world(get_robot("panda"), "ideal")
+    q, qd, qdd, res = script.accel_rows(path, "train", nominal, "true")
+    desc = script.payload_rows(path, "train")
+    with open_dataset(path) as ds:
+        a = ds.load_arrays(("q", "qd", "qdd_true"), "train", dtype=np.float64).arrays
+    np.testing.assert_allclose(qdd.numpy(), a["qdd_true"], rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(q.numpy(), a["q"], rtol=1e-6, atol=1e-6)
+    unloaded = desc[:, 0] == 0.0
+    assert unloaded.any() and not unloaded.all()
+    np.testing.assert_allclose(res.numpy()[unloaded], 0.0, atol=1e-3)
+    first = np.flatnonzero(~unloaded)[0]
+    k = np.flatnonzero((desc == desc[first]).all(1))  # every row of that payload's episode
+    m, c = desc[first, 0], desc[first, 1:] / desc[first, 0]
+    loaded = nominal.with_payload(Payload(float(m), (float(c[0]), float(c[1]), float(c[2]))))
+    q, qd, acc = a["q"][k], a["qd"][k], a["qdd_true"][k]
+    expected = loaded.rnea_batch(q, qd, acc) - nominal.rnea_batch(q, qd, acc)
+    assert np.abs(expected).max() > 1.0  # the payload's torque is there to be matched
+    np.testing.assert_allclose(res.numpy()[k], expected, atol=1e-3)
+
+
+def test_midpoint_pairing_is_second_order(tmp_path: Path) -> None:
+    """Under the zero-order hold the mean acceleration over a step belongs to the step's mean
+    state: in the ideal world, unloaded, with exact sensors, the nominal model leaves several
+    times less residual at the midpoint than at the sample's state (``tau_res``)."""
+    cfg = CollectConfig(
+        envs=0,
+        trajs=1,
+        duration=2.0,
+        val_fraction=0.0,
+        sim=SimConfig(world="ideal", q_noise_std=0.0, qd_noise_std=0.0),
+    )
+    collect(cfg, tmp_path / "ideal.h5", workers=1)
+    path = str(tmp_path / "ideal.h5")
+    nominal = NominalModel.for_world(get_robot("panda"), "ideal")
+    q, _, qdd, res = _script().accel_rows(path, "train", nominal, "midpoint")
+    with open_dataset(path) as ds:
+        a = ds.load_arrays(("q", "qdd", "tau_res"), "train", dtype=np.float64).arrays
+    np.testing.assert_allclose(qdd.numpy(), a["qdd"], rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(q.numpy()[:-1], 0.5 * (a["q"][:-1] + a["q"][1:]), atol=1e-6)
+    at_sample = np.sqrt(np.mean(a["tau_res"][:-1] ** 2, axis=0))
+    at_mid = np.sqrt(np.mean(res.numpy()[:-1].astype(np.float64) ** 2, axis=0))
+    moving = at_sample > 5e-3  # joint 7 carries no gravity or coupling torque here
+    assert moving.sum() >= 5
+    assert np.all(at_mid[moving] < 0.3 * at_sample[moving]), (at_mid, at_sample)
 
 
 def test_supervised_target_is_the_payloads_inertia(data: Path) -> None:
