@@ -64,7 +64,7 @@ from cadelac.io import open_dataset
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.training.config import NoiseConfig
-from cadelac.training.data import WindowBatch, load_training_data
+from cadelac.training.data import WindowBatch, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import objective_terms
 
@@ -204,14 +204,22 @@ def main() -> None:
         err = delan.mass_matrix(b.q, z) - dH[rows]
         return err.square().sum((1, 2)).mean() / dH_scale
 
-    def val_loss() -> float:
+    def fit_of(ws: WindowSet, z: Tensor, dH: Tensor | None, targets: Tensor) -> float:
+        """The loss over ``targets`` rows of ``ws``, without noise (the selection's measure)."""
         with torch.no_grad():
             total, n = 0.0, 0
-            for a in range(0, len(val), 8192):
-                rows = val.targets[a : a + 8192]
-                loss = loss_of(val.batch(rows), rows, z_val[rows], dH_val)
+            for a in range(0, targets.numel(), 8192):
+                rows = targets[a : a + 8192]
+                loss = loss_of(ws.batch(rows), rows, z[rows], dH)
                 total, n = total + float(loss) * rows.numel(), n + rows.numel()
         return total / n
+
+    def val_loss() -> float:
+        return fit_of(val, z_val, dH_val, val.targets)
+
+    # ~8k fixed training windows: the training fit beside the validation one tells
+    # underfitting (both high) from a failure to generalise to unseen payloads (val only)
+    train_probe = train.targets[:: max(1, len(train) // 8192)]
 
     best, best_epoch, best_state = math.inf, 0, copy.deepcopy(delan.state_dict())
     gen = torch.Generator().manual_seed(args.seed)
@@ -230,9 +238,11 @@ def main() -> None:
             best, best_epoch, best_state = loss, epoch + 1, copy.deepcopy(delan.state_dict())
         if (epoch + 1) % 10 == 0 or epoch == 0:
             console.print(
-                f"epoch {epoch + 1}: val fit {loss:.4f} (best {best:.4f} at {best_epoch})"
+                f"epoch {epoch + 1}: train fit {fit_of(train, z_train, dH_train, train_probe):.4f}"
+                f", val fit {loss:.4f} (best {best:.4f} at {best_epoch})"
             )
     delan.load_state_dict(best_state)
+    train_fit = fit_of(train, z_train, dH_train, train_probe)
     minutes = (time.perf_counter() - t0) / 60
 
     states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
@@ -266,7 +276,8 @@ def main() -> None:
     console.print(
         f"data {args.data} ({len(train)} training windows, world {world}); residual DeLaN "
         f"hidden {tuple(args.hidden)}, eps {args.eps}, friction term {mc.friction}, "
-        f"{args.epochs} epochs at lr {args.lr}, "
+        f"{args.epochs} epochs at lr {args.lr} (fit at the best epoch: train {train_fit:.4f}, "
+        f"val {best:.4f}), "
         f"noise {'off' if args.no_noise else 'on'}, acceleration {args.accel}, loss "
         f"{'||H~ - ΔH||² (supervised)' if args.supervised else 'residual torque'}; "
         f"{minutes:.1f} min"
@@ -284,6 +295,7 @@ def main() -> None:
             "accel": args.accel,
             "best_epoch": best_epoch,
             "best_val_fit": best,
+            "train_fit": train_fit,
             "oracle": oracle.to_json_dict(),
             "run": args.run,
             "joint": None if joint is None else joint.to_json_dict(),

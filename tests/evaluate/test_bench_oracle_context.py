@@ -77,6 +77,7 @@ def test_runs_end_to_end(
     shares = result["oracle"]["share_median"]
     assert len(shares) == 7 and all(s is not None and np.isfinite(s) for s in shares)
     assert result["best_epoch"] in (1, 2) and np.isfinite(result["best_val_fit"])
+    assert np.isfinite(result["train_fit"]) and result["train_fit"] > 0
     assert result["joint"] is None
     assert result["supervised"] == ("--supervised" in mode)
     assert result["friction"] == ("viscous_coulomb" if "--friction" in mode else "none")
