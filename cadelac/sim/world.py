@@ -58,6 +58,10 @@ class SimConfig:
             world's).
         joint_damping: unmodelled viscous joint damping [N·m·s/rad].
         joint_frictionloss: unmodelled dry joint friction [N·m].
+        friction_scale: factor on the identified viscous damping and Coulomb friction of the
+            realistic world (1 = the identified joint model; 0 = a frictionless arm that keeps
+            the rotor inertia and the limits, for friction-sensitivity studies and for
+            diagnoses that must separate the payload's residual from the friction's).
         pendulum: add the passive pendulum's two hinges below the EE (massless until
             :meth:`ArmSim.set_pendulum`); False keeps the model exactly the plain arm.
         world: ``"ideal"``: the URDF's rigid bodies only (no rotor inertia, friction, joint
@@ -76,11 +80,17 @@ class SimConfig:
     qd_noise_std: float | None = bounded(None, ge=0.0, le=10.0)
     joint_damping: float = bounded(0.0, ge=0.0, le=1000.0)
     joint_frictionloss: float = bounded(0.0, ge=0.0, le=1000.0)
+    friction_scale: float = bounded(1.0, ge=0.0, le=10.0)
     pendulum: bool = False
     world: World = "realistic"
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.world == "ideal" and self.friction_scale != 1.0:
+            raise ConfigError(
+                "friction_scale scales the identified joint friction, which the ideal world "
+                "does not have (use joint_damping / joint_frictionloss there)"
+            )
         for name, value in SENSOR_NOISE[self.world].items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
@@ -133,8 +143,9 @@ class ArmSim:
                 world.ee_frame_id,
                 timestep=cfg.physics_dt,
                 integrator=cfg.integrator,
-                joint_damping=np.asarray(joints.damping) + cfg.joint_damping,
-                joint_frictionloss=np.asarray(joints.frictionloss) + cfg.joint_frictionloss,
+                joint_damping=cfg.friction_scale * np.asarray(joints.damping) + cfg.joint_damping,
+                joint_frictionloss=cfg.friction_scale * np.asarray(joints.frictionloss)
+                + cfg.joint_frictionloss,
                 joint_range=(spec.q_lower, spec.q_upper),
                 torque_limit=spec.tau_limit,
                 pendulum=cfg.pendulum,

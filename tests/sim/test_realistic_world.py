@@ -81,6 +81,17 @@ def test_frictionless_world_is_the_nominal_with_armature(
         np.testing.assert_allclose(sim.step(tau, substeps=1), nominal_a.aba(q, qd, tau), atol=1e-8)
 
 
+@pytest.mark.parametrize("scale", [0.0, 2.5])
+def test_friction_scale_scales_the_identified_joint_model(
+    panda_spec: RobotSpec, scale: float
+) -> None:
+    sim = ArmSim(panda_spec, SimConfig(friction_scale=scale, joint_damping=0.1), seed=0)
+    joints = panda_spec.joint_dynamics
+    np.testing.assert_allclose(sim.model.dof_damping, scale * np.asarray(joints.damping) + 0.1)
+    np.testing.assert_allclose(sim.model.dof_frictionloss, scale * np.asarray(joints.frictionloss))
+    np.testing.assert_allclose(sim.model.dof_armature, joints.armature)  # the rotor stays
+
+
 def test_damping_is_the_only_difference_without_coulomb_friction(
     world: ArmSim, nominal_a: NominalModel
 ) -> None:

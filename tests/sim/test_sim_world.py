@@ -178,6 +178,9 @@ def test_measurement_noise_is_seeded(panda_spec: RobotSpec, panda_nominal: Nomin
         {"qd_noise_std": -1e-3},
         {"joint_damping": -0.1},
         {"joint_frictionloss": -0.1},
+        {"friction_scale": -1.0},
+        {"friction_scale": float("nan")},
+        {"friction_scale": 0.0, "world": "ideal"},  # the ideal world has nothing to scale
     ],
     ids=str,
 )

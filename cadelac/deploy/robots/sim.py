@@ -10,6 +10,8 @@ runs as fast as it can (use an inline feed-forward then).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from cadelac.deploy.robots.base import JointCommand, Robot, RobotState
@@ -50,16 +52,9 @@ class SimRobot(Robot):
     ) -> None:
         super().__init__(spec, safety)
         base = sim_config or SimConfig()
-        self._sim_config = SimConfig(
-            physics_dt=1e-3,
-            control_dt=1e-3,
-            integrator=base.integrator,
-            q_noise_std=base.q_noise_std,
-            qd_noise_std=base.qd_noise_std,
-            joint_damping=base.joint_damping,
-            joint_frictionloss=base.joint_frictionloss,
-            world=base.world,
-        )
+        # The robot's own 1 kHz loop, whatever period the caller's config had; every joint and
+        # sensor setting carries over. The deploy world has no pendulum.
+        self._sim_config = replace(base, physics_dt=1e-3, control_dt=1e-3, pendulum=False)
         self.realtime = realtime
         self.gravity_compensated = emulate_gravity_compensation
         self._q0 = spec.q_home.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
