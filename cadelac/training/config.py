@@ -16,6 +16,10 @@ from cadelac.dynamics.model import ModelConfig
 from cadelac.errors import ConfigError
 from cadelac.training.objective import COMPILE_MODES
 
+ACCEL_PAIRINGS: tuple[str, ...] = ("sample", "midpoint")
+"""The states the forward-difference acceleration can be fitted at
+(:attr:`TrainConfig.accel_pairing`)."""
+
 MAX_EPOCHS = 1_000_000  # a typo guard (the paper trains 3000)
 
 
@@ -98,6 +102,14 @@ class TrainConfig:
             measures the share of ``ΔH`` the learned ``H~`` keeps). A lead makes ``z`` hold
             for ``D`` samples, so what changes along the motion must come from ``H~``,
             ``c~`` and ``g~``. Validation always uses ``d = 0``.
+        accel_pairing: the state the 50 Hz forward-difference acceleration is fitted at:
+            ``"sample"`` (the paper, the default): ``tau~(q_k, qd_k, qdd_k)``;
+            ``"midpoint"``: the step's mean state, ``tau~(q̄_k, q̇̄_k, qdd_k)`` against
+            ``tau_k - RNEA_nom(q̄_k, q̇̄_k, qdd_k)`` (:mod:`cadelac.training.data`), where the
+            forward difference, the step's mean acceleration, is second-order accurate. Why:
+            with the payload given as the context the residual keeps 0.07 more of the
+            inertia error that way (``bench/bench_oracle_context.py --accel midpoint``), as
+            much as the simulator's exact acceleration buys. Training and validation both.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -117,12 +129,17 @@ class TrainConfig:
     inertia_penalty: float = bounded(0.0, ge=0.0, le=1e6)
     self_motion_penalty: float = bounded(0.0, ge=0.0, le=1e6)
     context_lead: int = bounded(0, ge=0, le=100_000)
+    accel_pairing: str = "sample"
     compile: str = "auto"
 
     def __post_init__(self) -> None:
         check_fields(self)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        if self.accel_pairing not in ACCEL_PAIRINGS:
+            raise ConfigError(
+                f"accel_pairing must be one of {ACCEL_PAIRINGS}, got {self.accel_pairing!r}"
+            )
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
         self.noise.check_joints(self.model.nq)

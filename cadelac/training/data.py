@@ -9,6 +9,14 @@ With a *lead* ``d`` the history of target k ends ``d`` samples earlier, rows
 ``k - d - n_h .. k - d - 1``: the context the MPC holds over its horizon, seen from a later
 step (:attr:`~cadelac.training.config.TrainConfig.context_lead`). The lead is clipped so that
 the history stays in the target's episode.
+
+The DeLaN's own inputs and its target can be paired differently from the history
+(:attr:`~cadelac.training.config.TrainConfig.accel_pairing`): with ``"midpoint"`` the 50 Hz
+forward difference ``qdd_k = (qd_{k+1} - qd_k) / dt``, the mean acceleration the held torque
+produced over step k, is fitted at the step's mean state ``q̄_k = (q_k + q_{k+1}) / 2``,
+``q̇̄_k = (qd_k + qd_{k+1}) / 2`` against ``tau_k - RNEA_nom(q̄_k, q̇̄_k, qdd_k)`` (the held
+torque equals the inverse dynamics there to second order in dt, at ``t_k`` to first order);
+the history keeps the measured samples, as online.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from torch import Tensor
 
 from cadelac.errors import DatasetError
 from cadelac.io import SCHEMA_VERSION, open_dataset
+from cadelac.robot import NominalModel, get_robot
 
 FIELDS = ("q", "qd", "qdd", "tau_res")
 
@@ -47,6 +56,9 @@ class WindowSet:
         targets: (k,) int64 rows that have a full history in their episode.
         n_history: history length n_h.
         starts: (N,) int64, the first row of each row's episode; default: one episode.
+        state: (N, 3 nq) rows ``[q, qd, tau_res]`` the DeLaN is evaluated at and fitted to,
+            where they differ from the history's (the ``"midpoint"`` pairing, see the module
+            docstring); default ``features``.
     """
 
     def __init__(
@@ -56,8 +68,10 @@ class WindowSet:
         targets: Tensor,
         n_history: int,
         starts: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> None:
         self.features, self.qdd, self.targets = features, qdd, targets
+        self.state = state
         self.n_history = n_history
         self.nq = qdd.shape[1]
         self.starts = (
@@ -76,11 +90,19 @@ class WindowSet:
             self.targets.to(device),
             self.n_history,
             self.starts.to(device),
+            None if self.state is None else self.state.to(device),
         )
+
+    @property
+    def dynamics_rows(self) -> Tensor:
+        """Rows ``[q, qd, tau_res]`` (N, 3 nq) of the DeLaN's inputs and target."""
+        return self.features if self.state is None else self.state
 
     def subset(self, n: int) -> WindowSet:
         """The first ``n`` windows (deterministic)."""
-        return WindowSet(self.features, self.qdd, self.targets[:n], self.n_history, self.starts)
+        return WindowSet(
+            self.features, self.qdd, self.targets[:n], self.n_history, self.starts, self.state
+        )
 
     def max_lead(self, rows: Tensor) -> Tensor:
         """The largest lead each target row allows (B,): its history must start in its
@@ -88,16 +110,22 @@ class WindowSet:
         return rows - self.n_history - self.starts.index_select(0, rows)
 
     def batch(
-        self, rows: Tensor, measured: Tensor | None = None, lead: Tensor | None = None
+        self,
+        rows: Tensor,
+        measured: Tensor | None = None,
+        lead: Tensor | None = None,
+        measured_state: Tensor | None = None,
     ) -> WindowBatch:
         """Gather the windows whose *target rows* are ``rows`` (B,).
 
         Args:
             measured: rows ``[q, qd, tau_res]`` to take the history and the DeLaN's q, qd
                 from (a noisy copy of ``features``, :meth:`NoiseAugmenter.noisy_features`);
-                default ``features``. The target always comes from ``features``.
+                default ``features``. The target always comes from the clean rows.
             lead: (B,) samples by which each history ends before its target (see the module
                 docstring), clipped to :meth:`max_lead`; default 0.
+            measured_state: a noisy copy of :attr:`state` to take the DeLaN's q, qd from,
+                where the set has its own state rows; default :attr:`state`.
         """
         nq, n_h = self.nq, self.n_history
         table = self.features if measured is None else measured
@@ -111,13 +139,16 @@ class WindowSet:
         if lead is not None:
             first = first - torch.minimum(lead, self.max_lead(rows))
         history = windows.index_select(0, first)
-        now = table.index_select(0, rows)
+        if self.state is None:
+            now = table.index_select(0, rows)
+        else:
+            now = (self.state if measured_state is None else measured_state).index_select(0, rows)
         return WindowBatch(
             history,
             now[:, :nq],
             now[:, nq : 2 * nq],
             self.qdd.index_select(0, rows),
-            self.features[:, 2 * nq :].index_select(0, rows),
+            self.dynamics_rows[:, 2 * nq :].index_select(0, rows),
         )
 
     def history_statistics(self) -> tuple[Tensor, Tensor]:
@@ -126,7 +157,7 @@ class WindowSet:
 
     def target_rms(self) -> Tensor:
         """Per-joint RMS of the target residual torque over the windows (nq,) [N·m]."""
-        target = self.features.index_select(0, self.targets)[:, 2 * self.nq :]
+        target = self.dynamics_rows.index_select(0, self.targets)[:, 2 * self.nq :]
         return target.square().mean(0).sqrt()
 
 
@@ -143,10 +174,14 @@ class TrainingData:
 
 
 def _windows(
-    path: str | os.PathLike[str], split: Literal["train", "val"], n_history: int
+    path: str | os.PathLike[str],
+    split: Literal["train", "val"],
+    n_history: int,
+    midpoint_nominal: NominalModel | None = None,
 ) -> WindowSet:
+    fields = FIELDS if midpoint_nominal is None else (*FIELDS, "tau")
     with open_dataset(path) as ds:
-        ep = ds.load_arrays(FIELDS, split, dtype=np.float32)
+        ep = ds.load_arrays(fields, split, dtype=np.float32)
     a = ep.arrays
     features = torch.from_numpy(np.concatenate([a["q"], a["qd"], a["tau_res"]], axis=1))
     parts = [
@@ -157,11 +192,31 @@ def _windows(
     targets = torch.from_numpy(np.concatenate(parts) if parts else np.empty(0, dtype=np.int64))
     lengths = np.diff(ep.offsets)
     starts = torch.from_numpy(np.repeat(np.asarray(ep.offsets[:-1], dtype=np.int64), lengths))
-    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history, starts)
+    state = None if midpoint_nominal is None else _midpoint_rows(a, ep.offsets, midpoint_nominal)
+    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history, starts, state)
 
 
-def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) -> TrainingData:
+def _midpoint_rows(a: dict[str, np.ndarray], offsets: np.ndarray, nominal: NominalModel) -> Tensor:
+    """Rows ``[q̄, q̇̄, tau - RNEA_nom(q̄, q̇̄, qdd)]`` at each step's mean state (module
+    docstring); an episode's last row, whose next sample is not recorded, keeps its own."""
+    q, qd = a["q"].astype(np.float64), a["qd"].astype(np.float64)
+    nxt = np.arange(1, q.shape[0] + 1)
+    nxt[np.asarray(offsets[1:], dtype=np.int64) - 1] -= 1
+    q_mid, qd_mid = 0.5 * (q + q[nxt]), 0.5 * (qd + qd[nxt])
+    res = a["tau"].astype(np.float64) - nominal.rnea_batch(q_mid, qd_mid, a["qdd"].astype(float))
+    return torch.from_numpy(np.concatenate([q_mid, qd_mid, res], axis=1).astype(np.float32))
+
+
+def load_training_data(
+    path: str | os.PathLike[str],
+    nq: int,
+    n_history: int,
+    accel_pairing: str = "sample",
+) -> TrainingData:
     """Read the train/val windows of a collected dataset and check it fits the model.
+
+    ``accel_pairing="midpoint"`` fits the DeLaN at each step's mean state (module docstring),
+    with the residual against the nominal model of the dataset's robot and world.
 
     Every array is checked for NaN/inf and ``t`` for increasing time stamps within each
     episode first (:meth:`~cadelac.io.reader.Dataset.check_values`, one blockwise pass over
@@ -169,10 +224,13 @@ def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) ->
     self-motion table (an SVD of the Jacobian) and every loss into NaN.
 
     Raises:
+        ValueError: an ``accel_pairing`` other than ``"sample"`` or ``"midpoint"``.
         DatasetError: not a dataset, wrong schema version, joint count different from the
             model's, no split, a split without any full window, or a non-finite sample or
             non-increasing ``t`` (naming the array and the episode).
     """
+    if accel_pairing not in ("sample", "midpoint"):
+        raise ValueError(f"accel_pairing must be 'sample' or 'midpoint', got {accel_pairing!r}")
     with open_dataset(path) as ds:
         attrs = ds.attrs
         if attrs.schema_version != SCHEMA_VERSION:
@@ -194,7 +252,13 @@ def load_training_data(path: str | os.PathLike[str], nq: int, n_history: int) ->
         val_envs = tuple(int(e) for e in ds.val_envs)
     if not val_envs:
         raise DatasetError(f"{path}: no validation environments; collect with a val fraction > 0")
-    train, val = _windows(path, "train", n_history), _windows(path, "val", n_history)
+    nominal = (
+        NominalModel.for_world(get_robot(attrs.robot), attrs.world)
+        if accel_pairing == "midpoint"
+        else None
+    )
+    train = _windows(path, "train", n_history, nominal)
+    val = _windows(path, "val", n_history, nominal)
     for name, ws in (("train", train), ("val", val)):
         if len(ws) == 0:
             raise DatasetError(

@@ -293,7 +293,7 @@ def _train(
     if device.type == "cpu":
         torch.set_num_threads(config.threads)
     mc = config.model
-    data: TrainingData = load_training_data(data_path, mc.nq, mc.n_history)
+    data: TrainingData = load_training_data(data_path, mc.nq, mc.n_history, config.accel_pairing)
     data_attrs = validate_dataset(data_path)
     extra = {
         "dataset": str(Path(data_path).resolve()),
@@ -363,6 +363,13 @@ def _train(
             rows_all = train_set.targets[perm.to(device)]
             noise_gen.manual_seed(stream_seed(config.seed, epoch, -2))
             measured = augment.noisy_features(train_set.features, noise_gen)
+            # The DeLaN's own state rows, where they are not the history's (accel_pairing),
+            # get their own sensor noise; the default pairing draws nothing more.
+            measured_state = (
+                None
+                if train_set.state is None
+                else augment.noisy_features(train_set.state, noise_gen)
+            )
             loss_sum, done = partial if epoch == start_epoch else (0.0, 0)
             term_sums, term_done = (
                 (list(partial_terms[0]), partial_terms[1])
@@ -375,7 +382,7 @@ def _train(
                 noise_gen.manual_seed(stream_seed(config.seed, epoch, b))
                 rows = rows_all[b * B : (b + 1) * B]
                 lead = _draw_lead(config, epoch, b, rows)
-                batch = augment(train_set.batch(rows, measured, lead), noise_gen)
+                batch = augment(train_set.batch(rows, measured, lead, measured_state), noise_gen)
                 opt.zero_grad(set_to_none=True)
                 z = model.encode(batch.history)
                 terms = loss_fn.terms(

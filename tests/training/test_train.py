@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual, load_model
 from cadelac.errors import ConfigError, DatasetError, RunDirError
 from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
-from cadelac.robot import NominalModel, Payload
+from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
 from cadelac.training.data import WindowSet, load_training_data
@@ -143,6 +143,49 @@ def test_a_lead_ends_the_history_earlier_and_never_leaves_the_episode(dataset: P
     assert bool((allowed < 3).any()) and bool((allowed == 3).any())  # clipped near the starts
 
 
+def test_midpoint_pairing_fits_the_step_mean_state_and_keeps_the_history(
+    dataset: Path, panda_nominal: NominalModel
+) -> None:
+    sample = load_training_data(dataset, nq=7, n_history=5).train
+    mid = load_training_data(dataset, nq=7, n_history=5, accel_pairing="midpoint").train
+    rows = sample.targets
+    bs, bm = sample.batch(rows), mid.batch(rows)
+    assert torch.equal(bm.history, bs.history) and torch.equal(bm.qdd, bs.qdd)
+    f = sample.features.double().numpy()
+    nxt = rows.numpy() + 1
+    nxt[(rows.numpy() + 1) % T == 0] -= 1  # an episode's last row keeps its own state
+    q_mid = 0.5 * (f[rows, :7] + f[nxt, :7])
+    qd_mid = 0.5 * (f[rows, 7:14] + f[nxt, 7:14])
+    tau = f[rows, 14:] + panda_nominal.rnea_batch(
+        f[rows, :7], f[rows, 7:14], bs.qdd.double().numpy()
+    )
+    res = tau - panda_nominal.rnea_batch(q_mid, qd_mid, bs.qdd.double().numpy())
+    np.testing.assert_allclose(bm.q.numpy(), q_mid, atol=1e-6)
+    np.testing.assert_allclose(bm.qd.numpy(), qd_mid, atol=1e-6)
+    np.testing.assert_allclose(bm.tau_res.numpy(), res, atol=1e-3)
+    torch.testing.assert_close(mid.target_rms(), bm.tau_res.square().mean(0).sqrt())
+    with pytest.raises(ValueError, match="accel_pairing"):
+        load_training_data(dataset, nq=7, n_history=5, accel_pairing="centre")
+
+
+def test_midpoint_pairing_is_second_order_on_the_simulated_arm(tmp_path: Path) -> None:
+    """Unloaded, frictionless and noise-free, the residual is the 50 Hz difference quotient's
+    error alone: first order in dt at the sample's state, second order at the step's mean."""
+    from cadelac.collect.config import CollectConfig
+    from cadelac.collect.runner import collect
+    from cadelac.sim.world import SimConfig
+    from cadelac.training.data import _windows
+
+    path = tmp_path / "unloaded.h5"
+    sim = SimConfig(friction_scale=0.0, q_noise_std=0.0, qd_noise_std=0.0)
+    collect(CollectConfig(envs=0, trajs=1, duration=2.0, sim=sim), path, workers=1)
+    nominal = NominalModel.for_world(get_robot("panda"), "realistic")
+    sample = _windows(path, "train", 15).target_rms()
+    mid = _windows(path, "train", 15, nominal).target_rms()
+    assert float(sample[:6].min()) > 5e-3  # the sample pairing's error is there to remove
+    assert float((mid / sample).max()) < 0.25
+
+
 def test_a_context_lead_trains_another_model_and_zero_is_the_paper_loss(
     dataset: Path, tmp_path: Path
 ) -> None:
@@ -155,6 +198,19 @@ def test_a_context_lead_trains_another_model_and_zero_is_the_paper_loss(
     assert stored["context_lead"] == 10
     with pytest.raises(ConfigError, match="context_lead"):
         _cfg(context_lead=-1)
+
+
+def test_the_midpoint_pairing_trains_another_model_and_sample_is_the_paper_loss(
+    dataset: Path, tmp_path: Path
+) -> None:
+    train(dataset, tmp_path / "paper", _cfg())
+    train(dataset, tmp_path / "sample", _cfg(accel_pairing="sample"))
+    train(dataset, tmp_path / "mid", _cfg(accel_pairing="midpoint"))
+    assert _same(_weights(tmp_path / "paper"), _weights(tmp_path / "sample"))
+    assert not _same(_weights(tmp_path / "paper"), _weights(tmp_path / "mid"))
+    assert all(bool(torch.isfinite(w).all()) for w in _weights(tmp_path / "mid").values())
+    with pytest.raises(ConfigError, match="accel_pairing"):
+        _cfg(accel_pairing="centre")
 
 
 def test_a_run_stored_before_a_config_key_existed_still_resumes(
