@@ -64,7 +64,7 @@ from cadelac.io import open_dataset
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.training.config import NoiseConfig
-from cadelac.training.data import WindowBatch, WindowSet, load_training_data
+from cadelac.training.data import WindowBatch, WindowSet, load_training_data, step_mean_state
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import objective_terms
 
@@ -94,10 +94,8 @@ def accel_rows(
     with open_dataset(path) as ds:
         ep = ds.load_arrays(fields, split, dtype=np.float64)
     q, qd, qdd, tau = (ep.arrays[f] for f in fields)
-    if mode == "midpoint":
-        nxt = np.arange(1, q.shape[0] + 1)
-        nxt[np.asarray(ep.offsets[1:]) - 1] -= 1  # an episode's last row: itself
-        q, qd = 0.5 * (q + q[nxt]), 0.5 * (qd + qd[nxt])
+    if mode == "midpoint":  # as cadelac train --set accel_pairing=midpoint
+        q, qd = step_mean_state(q, qd, ep.offsets)
     res = tau - nominal.rnea_batch(q, qd, qdd)
     return tuple(torch.from_numpy(x).float() for x in (q, qd, qdd, res))  # type: ignore[return-value]
 

@@ -196,13 +196,21 @@ def _windows(
     return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history, starts, state)
 
 
-def _midpoint_rows(a: dict[str, np.ndarray], offsets: np.ndarray, nominal: NominalModel) -> Tensor:
-    """Rows ``[q̄, q̇̄, tau - RNEA_nom(q̄, q̇̄, qdd)]`` at each step's mean state (module
-    docstring); an episode's last row, whose next sample is not recorded, keeps its own."""
-    q, qd = a["q"].astype(np.float64), a["qd"].astype(np.float64)
+def step_mean_state(
+    q: np.ndarray, qd: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each step's mean state ``((q_k + q_{k+1}) / 2, (qd_k + qd_{k+1}) / 2)``, (N, nq) each,
+    of episodes stacked at ``offsets`` (E + 1,); an episode's last row, whose next sample is
+    not recorded, keeps its own."""
     nxt = np.arange(1, q.shape[0] + 1)
     nxt[np.asarray(offsets[1:], dtype=np.int64) - 1] -= 1
-    q_mid, qd_mid = 0.5 * (q + q[nxt]), 0.5 * (qd + qd[nxt])
+    return 0.5 * (q + q[nxt]), 0.5 * (qd + qd[nxt])
+
+
+def _midpoint_rows(a: dict[str, np.ndarray], offsets: np.ndarray, nominal: NominalModel) -> Tensor:
+    """Rows ``[q̄, q̇̄, tau - RNEA_nom(q̄, q̇̄, qdd)]`` at each step's mean state (module
+    docstring)."""
+    q_mid, qd_mid = step_mean_state(a["q"].astype(np.float64), a["qd"].astype(np.float64), offsets)
     res = a["tau"].astype(np.float64) - nominal.rnea_batch(q_mid, qd_mid, a["qdd"].astype(float))
     return torch.from_numpy(np.concatenate([q_mid, qd_mid, res], axis=1).astype(np.float32))
 
