@@ -107,9 +107,10 @@ class TrainConfig:
             ``"midpoint"``: the step's mean state, ``tau~(q̄_k, q̇̄_k, qdd_k)`` against
             ``tau_k - RNEA_nom(q̄_k, q̇̄_k, qdd_k)`` (:mod:`cadelac.training.data`), where the
             forward difference, the step's mean acceleration, is second-order accurate. Why:
-            with the payload given as the context the residual keeps 0.07 more of the
-            inertia error that way (``bench/bench_oracle_context.py --accel midpoint``), as
-            much as the simulator's exact acceleration buys. Training and validation both.
+            with the payload given as the context, the learned inertia's error falls from
+            0.74 to 0.67 that way (``bench/bench_oracle_context.py --accel midpoint``), as
+            much as the simulator's exact acceleration buys (README, "Where the inertia is
+            lost"). Training and validation both.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
