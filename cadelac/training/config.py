@@ -110,7 +110,8 @@ class TrainConfig:
             with the payload given as the context, the learned inertia's error falls from
             0.74 to 0.67 that way (``bench/bench_oracle_context.py --accel midpoint``), as
             much as the simulator's exact acceleration buys (README, "Where the inertia is
-            lost"). Training and validation both.
+            lost"); jointly trained at the demo's size, three seeds showed no closed-loop
+            effect (README, "Training"). Training and validation both.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
