@@ -147,6 +147,15 @@ class Dataset:
         """Names of the episodes whose env is in ``split`` (all for ``None``)."""
         return tuple(self._index.names[i] for i in self._selection(split))
 
+    def episode_payloads(self, split: SplitName | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Each episode's payload mass (E,) [kg] and CoM (E, 3) [m, EE frame] of ``split``,
+        in :meth:`load_arrays` order, from the index (no sample is read)."""
+        sel = self._selection(split)
+        cols = self._index.columns
+        mass = np.asarray(cols["payload_mass"], dtype=np.float64)[sel]
+        com = np.asarray(cols["payload_com"], dtype=np.float64).reshape(-1, 3)[sel]
+        return mass, com
+
     # -- data
     def episode(self, name: str, *, dtype: DTypeLike = np.float32) -> EpisodeRecord:
         """Read one whole episode (``t`` as float64, the other arrays as ``dtype``)."""

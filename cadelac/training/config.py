@@ -20,6 +20,9 @@ ACCEL_PAIRINGS: tuple[str, ...] = ("sample", "midpoint")
 """The states the forward-difference acceleration can be fitted at
 (:attr:`TrainConfig.accel_pairing`)."""
 
+PAYLOAD_CONTEXT_DIM = 4
+"""Context entries :attr:`TrainConfig.context_supervision` assigns: ``(m, m c_x, m c_y, m c_z)``."""
+
 MAX_EPOCHS = 1_000_000  # a typo guard (the paper trains 3000)
 
 
@@ -112,6 +115,18 @@ class TrainConfig:
             much as the simulator's exact acceleration buys (README, "Where the inertia is
             lost"); jointly trained at the demo's size, three seeds showed no closed-loop
             effect (README, "Training"). Training and validation both.
+        context_supervision: weight ``κ`` of a term that teaches the encoder what the payload
+            is, ``κ mean_b sum_{i<4} (z_bi - p_bi)²``, with ``p_b`` the standardised payload
+            point mass ``(m, m c)`` of the window's episode (:mod:`cadelac.training.data`):
+            the first four context entries are made to *be* the payload, the others stay
+            free. 0 (the paper: the context is learned from the torques alone) by default.
+            Why: with the payload given as the context the residual keeps several times more
+            of its inertia than through the jointly trained encoder
+            (``bench/bench_oracle_context.py``); this asks the encoder to recover the payload
+            from its history, a student of that privileged information in the spirit of RMA's
+            adaptation module (Kumar et al., 2021). Needs
+            ``model.nz >= 4`` and a dataset that knows its payloads (a simulated one);
+            nothing changes online.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -132,6 +147,7 @@ class TrainConfig:
     self_motion_penalty: float = bounded(0.0, ge=0.0, le=1e6)
     context_lead: int = bounded(0, ge=0, le=100_000)
     accel_pairing: str = "sample"
+    context_supervision: float = bounded(0.0, ge=0.0, le=1e6)
     compile: str = "auto"
 
     def __post_init__(self) -> None:
@@ -141,6 +157,11 @@ class TrainConfig:
         if self.accel_pairing not in ACCEL_PAIRINGS:
             raise ConfigError(
                 f"accel_pairing must be one of {ACCEL_PAIRINGS}, got {self.accel_pairing!r}"
+            )
+        if self.context_supervision > 0.0 and self.model.nz < PAYLOAD_CONTEXT_DIM:
+            raise ConfigError(
+                f"context_supervision needs model.nz >= {PAYLOAD_CONTEXT_DIM} (the payload's "
+                f"mass and first moment), got model.nz = {self.model.nz}"
             )
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")

@@ -17,6 +17,12 @@ produced over step k, is fitted at the step's mean state ``q̄_k = (q_k + q_{k+1
 ``q̇̄_k = (qd_k + qd_{k+1}) / 2`` against ``tau_k - RNEA_nom(q̄_k, q̇̄_k, qdd_k)`` (the held
 torque equals the inverse dynamics there to second order in dt, at ``t_k`` to first order);
 the history keeps the measured samples, as online.
+
+With ``payload_context`` each row also carries its episode's payload point mass
+``(m, m c_x, m c_y, m c_z)`` [kg, kg·m] (CoM in the EE frame), standardised with the training
+split's per-row mean and std: the target of
+:attr:`~cadelac.training.config.TrainConfig.context_supervision`. Only a simulated dataset
+knows it.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ class WindowBatch:
     qd: Tensor  # (B, nq) [rad/s]
     qdd: Tensor  # (B, nq) [rad/s²]
     tau_res: Tensor  # (B, nq) [N·m], the target
+    # (B, 4) the standardised payload point mass, where the set carries it (context_supervision)
+    context_target: Tensor | None = None
 
 
 class WindowSet:
@@ -59,6 +67,8 @@ class WindowSet:
         state: (N, 3 nq) rows ``[q, qd, tau_res]`` the DeLaN is evaluated at and fitted to,
             where they differ from the history's (the ``"midpoint"`` pairing, see the module
             docstring); default ``features``.
+        context_target: (N, 4) each row's standardised payload point mass (module
+            docstring), or None.
     """
 
     def __init__(
@@ -69,9 +79,11 @@ class WindowSet:
         n_history: int,
         starts: Tensor | None = None,
         state: Tensor | None = None,
+        context_target: Tensor | None = None,
     ) -> None:
         self.features, self.qdd, self.targets = features, qdd, targets
         self.state = state
+        self.context_target = context_target
         self.n_history = n_history
         self.nq = qdd.shape[1]
         self.starts = (
@@ -91,6 +103,7 @@ class WindowSet:
             self.n_history,
             self.starts.to(device),
             None if self.state is None else self.state.to(device),
+            None if self.context_target is None else self.context_target.to(device),
         )
 
     @property
@@ -101,7 +114,13 @@ class WindowSet:
     def subset(self, n: int) -> WindowSet:
         """The first ``n`` windows (deterministic)."""
         return WindowSet(
-            self.features, self.qdd, self.targets[:n], self.n_history, self.starts, self.state
+            self.features,
+            self.qdd,
+            self.targets[:n],
+            self.n_history,
+            self.starts,
+            self.state,
+            self.context_target,
         )
 
     def max_lead(self, rows: Tensor) -> Tensor:
@@ -149,6 +168,7 @@ class WindowSet:
             now[:, nq : 2 * nq],
             self.qdd.index_select(0, rows),
             self.dynamics_rows[:, 2 * nq :].index_select(0, rows),
+            None if self.context_target is None else self.context_target.index_select(0, rows),
         )
 
     def history_statistics(self) -> tuple[Tensor, Tensor]:
@@ -178,10 +198,12 @@ def _windows(
     split: Literal["train", "val"],
     n_history: int,
     midpoint_nominal: NominalModel | None = None,
+    payload_context: bool = False,
 ) -> WindowSet:
     fields = FIELDS if midpoint_nominal is None else (*FIELDS, "tau")
     with open_dataset(path) as ds:
         ep = ds.load_arrays(fields, split, dtype=np.float32)
+        mass, com = ds.episode_payloads(split)
     a = ep.arrays
     features = torch.from_numpy(np.concatenate([a["q"], a["qd"], a["tau_res"]], axis=1))
     parts = [
@@ -193,7 +215,15 @@ def _windows(
     lengths = np.diff(ep.offsets)
     starts = torch.from_numpy(np.repeat(np.asarray(ep.offsets[:-1], dtype=np.int64), lengths))
     state = None if midpoint_nominal is None else _midpoint_rows(a, ep.offsets, midpoint_nominal)
-    return WindowSet(features, torch.from_numpy(a["qdd"]), targets, n_history, starts, state)
+    # raw (m, m c) per row here; load_training_data standardises it with the train split's
+    payload = (
+        torch.from_numpy(np.repeat(np.c_[mass, mass[:, None] * com], lengths, axis=0))
+        if payload_context
+        else None
+    )
+    return WindowSet(
+        features, torch.from_numpy(a["qdd"]), targets, n_history, starts, state, payload
+    )
 
 
 def step_mean_state(
@@ -220,11 +250,14 @@ def load_training_data(
     nq: int,
     n_history: int,
     accel_pairing: str = "sample",
+    payload_context: bool = False,
 ) -> TrainingData:
     """Read the train/val windows of a collected dataset and check it fits the model.
 
     ``accel_pairing="midpoint"`` fits the DeLaN at each step's mean state (module docstring),
     with the residual against the nominal model of the dataset's robot and world.
+    ``payload_context`` gives every row its standardised payload point mass (module
+    docstring), both splits with the training split's statistics.
 
     Every array is checked for NaN/inf and ``t`` for increasing time stamps within each
     episode first (:meth:`~cadelac.io.reader.Dataset.check_values`, one blockwise pass over
@@ -265,8 +298,15 @@ def load_training_data(
         if accel_pairing == "midpoint"
         else None
     )
-    train = _windows(path, "train", n_history, nominal)
-    val = _windows(path, "val", n_history, nominal)
+    train = _windows(path, "train", n_history, nominal, payload_context)
+    val = _windows(path, "val", n_history, nominal, payload_context)
+    if train.context_target is not None and val.context_target is not None:
+        raw = train.context_target.double()
+        # per row, so an episode weighs by its length, as in the loss; a constant column
+        # (every payload on the tool axis, say) is 0 rather than a division by zero
+        mean, std = raw.mean(0), raw.std(0).clamp(min=1e-9)
+        train.context_target = ((raw - mean) / std).float()
+        val.context_target = ((val.context_target.double() - mean) / std).float()
     for name, ws in (("train", train), ("val", val)):
         if len(ws) == 0:
             raise DatasetError(

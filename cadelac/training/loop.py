@@ -50,7 +50,12 @@ from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
 from cadelac.training.data import TrainingData, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
-from cadelac.training.objective import LOSS_TERMS, Objective, should_compile
+from cadelac.training.objective import (
+    TRAIN_TERMS,
+    Objective,
+    context_supervision_term,
+    should_compile,
+)
 
 RESULTS_FILE = "train_results.json"
 LOSS_CURVE_FILE = "loss_curve.png"
@@ -73,7 +78,7 @@ class EpochStats:
     samples_per_s: float
     seconds: float
     best: bool
-    # The mean weighted loss terms over the epoch's batches, LOSS_TERMS order (their sum is
+    # The mean weighted loss terms over the epoch's batches, TRAIN_TERMS order (their sum is
     # train_loss up to round-off; a resumed epoch's mean covers the batches since the resume
     # when the checkpoint predates the terms).
     train_terms: tuple[float, ...] = ()
@@ -157,6 +162,24 @@ def evaluate(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> tup
     return loss, mse.sqrt().cpu()
 
 
+@torch.no_grad()
+def context_rmse(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> list[float]:
+    """RMSE of the taught context entries against the payload (standardised units, so 1 is
+    as good as the training mean), per entry ``(m, m c_x, m c_y, m c_z)``, without noise;
+    empty when the windows carry no payload (``context_supervision`` off)."""
+    if windows.context_target is None:
+        return []
+    model.eval()
+    p = windows.context_target.shape[1]
+    sq = torch.zeros(p, dtype=torch.float64, device=windows.targets.device)
+    for a in range(0, len(windows), batch_size):
+        b = windows.batch(windows.targets[a : a + batch_size])
+        assert b.context_target is not None
+        sq += (model.encode(b.history)[:, :p] - b.context_target).double().square().sum(0)
+    model.train()
+    return [float(x) for x in (sq / max(len(windows), 1)).sqrt().cpu()]
+
+
 def nominal_rmse(windows: WindowSet) -> Tensor:
     """Per-joint RMSE (nq,) [N·m] of the nominal model, which predicts zero residual."""
     return windows.target_rms().double().cpu()
@@ -204,8 +227,8 @@ def _state(
         "best_epoch": best[1],
         "partial_loss_sum": partial[0],
         "partial_batches": partial[1],
-        # The loss terms' sums over the same batches (LOSS_TERMS order) and their count.
-        "partial_terms": list(partial_terms[0]) if partial_terms else [0.0] * len(LOSS_TERMS),
+        # The loss terms' sums over the same batches (TRAIN_TERMS order) and their count.
+        "partial_terms": list(partial_terms[0]) if partial_terms else [0.0] * len(TRAIN_TERMS),
         "partial_term_batches": partial_terms[1] if partial_terms else 0,
         "train_config": config.to_dict(),
         # The metrics.csv row of epoch `epoch`, restored on resume if a kill took it.
@@ -293,7 +316,13 @@ def _train(
     if device.type == "cpu":
         torch.set_num_threads(config.threads)
     mc = config.model
-    data: TrainingData = load_training_data(data_path, mc.nq, mc.n_history, config.accel_pairing)
+    data: TrainingData = load_training_data(
+        data_path,
+        mc.nq,
+        mc.n_history,
+        config.accel_pairing,
+        payload_context=config.context_supervision > 0.0,
+    )
     data_attrs = validate_dataset(data_path)
     extra = {
         "dataset": str(Path(data_path).resolve()),
@@ -330,7 +359,7 @@ def _train(
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
     partial = (0.0, 0)
-    partial_terms: tuple[list[float], int] = ([0.0] * len(LOSS_TERMS), 0)
+    partial_terms: tuple[list[float], int] = ([0.0] * len(TRAIN_TERMS), 0)
     last_row: dict[str, Any] | None = None
     if state is not None:
         model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
@@ -339,8 +368,10 @@ def _train(
         best = (float(state["best_val_loss"]), int(state["best_epoch"]))
         partial = (float(state["partial_loss_sum"]), int(state["partial_batches"]))
         if "partial_terms" in state:  # checkpoints from before the per-term losses lack it
+            sums = [float(x) for x in state["partial_terms"]]
             partial_terms = (
-                [float(x) for x in state["partial_terms"]],
+                # a checkpoint from before context_supervision holds one term fewer (0 then)
+                sums + [0.0] * (len(TRAIN_TERMS) - len(sums)),
                 int(state["partial_term_batches"]),
             )
         last_row = state.get("metrics_row")
@@ -374,7 +405,7 @@ def _train(
             term_sums, term_done = (
                 (list(partial_terms[0]), partial_terms[1])
                 if epoch == start_epoch
-                else ([0.0] * len(LOSS_TERMS), 0)
+                else ([0.0] * len(TRAIN_TERMS), 0)
             )
             first = start_batch if epoch == start_epoch else 0
             samples = 0
@@ -398,6 +429,14 @@ def _train(
                     None if self_motion is None else self_motion[0].index_select(0, rows),
                     None if self_motion is None else self_motion[1].index_select(0, rows),
                     config.self_motion_penalty,
+                )
+                terms = torch.cat(
+                    (
+                        terms,
+                        context_supervision_term(
+                            z, batch.context_target, config.context_supervision
+                        ).reshape(1),
+                    )
                 )
                 loss = terms.sum()
                 value = float(loss.detach())
@@ -539,7 +578,7 @@ def _metrics_row(
         "epoch": s.epoch,
         "train_loss": s.train_loss,
     }
-    row |= {f"train_{k}": v for k, v in zip(LOSS_TERMS, s.train_terms, strict=False)}
+    row |= {f"train_{k}": v for k, v in zip(TRAIN_TERMS, s.train_terms, strict=False)}
     row["val_loss"] = s.val_loss
     row |= {f"val_rmse_{j}": r for j, r in zip(joints, s.val_rmse, strict=True)}
     row |= {
@@ -580,6 +619,8 @@ def _finish(
         device=str(device),
         extra={"val_envs": list(data.val_envs), "train_envs": list(data.train_envs)},
     )
+    if val_set.context_target is not None:  # how well the encoder learned the payload
+        result.extra["val_context_rmse"] = context_rmse(model, val_set, config.val_batch_size)
     rd.write_json(RESULTS_FILE, result.to_json())
     plot_loss_curve(metrics, rd.path / LOSS_CURVE_FILE)
     return result

@@ -33,6 +33,21 @@ COMPILE_MODES = ("auto", "on", "off")
 LOSS_TERMS = ("fit", "inertia_prior", "self_motion_prior")
 """The terms of the loss, in the order :func:`objective_terms` returns them."""
 
+TRAIN_TERMS = (*LOSS_TERMS, "context_supervision")
+"""What training logs and sums: :data:`LOSS_TERMS` and :func:`context_supervision_term`."""
+
+
+def context_supervision_term(z: Tensor, target: Tensor | None, weight: float) -> Tensor:
+    """``κ mean_b sum_{i<p} (z_bi - target_bi)²`` (a scalar), 0 without a target or weight.
+
+    ``target`` (B, p): the standardised payload point mass the first ``p`` context entries
+    are taught (:attr:`~cadelac.training.config.TrainConfig.context_supervision`). It acts on
+    the encoder's output, so it stays outside the compiled graph of :class:`Objective`.
+    """
+    if target is None or weight <= 0.0:
+        return torch.zeros((), dtype=z.dtype, device=z.device)
+    return weight * (z[:, : target.shape[1]] - target).square().sum(-1).mean()
+
 
 def objective_terms(
     delan: ResidualDeLaN,

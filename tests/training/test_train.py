@@ -8,6 +8,7 @@ model is shrunk (``TINY``) so that every run takes well under a second.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import signal
@@ -555,3 +556,96 @@ def test_a_run_from_before_the_loss_terms_resumes_with_its_columns(
     again = list(csv.DictReader((run / "metrics.csv").open()))
     assert len(again) == 2 and list(again[1]) == header
     assert (run / "loss_curve.png").is_file()  # drawn from the columns there are
+
+
+# --------------------------------------------------------------------------- context supervision
+
+SUPERVISED_TINY = TINY["model"] | {"nz": 4}
+
+
+def test_each_row_carries_its_episodes_standardised_payload(dataset: Path) -> None:
+    data = load_training_data(dataset, nq=7, n_history=5, payload_context=True)
+    assert load_training_data(dataset, nq=7, n_history=5).train.context_target is None
+    raw = {0: (0.0, 0, 0, 0), 1: (1.0, 0, 0, 0.05), 2: (2.0, 0.1, 0, 0.2), 3: (1.5, 0, 0.075, 0.12)}
+    # env e's episodes are rows [2e T, 2(e + 1) T) of train (envs 0-2) and all of val (env 3)
+    train_raw = np.repeat(np.array([raw[e] for e in (0, 1, 2)]), 2 * T, axis=0)
+    mean, std = train_raw.mean(0), train_raw.std(0, ddof=1)
+    std[std == 0] = 1e-9
+    assert data.train.context_target is not None and data.val.context_target is not None
+    np.testing.assert_allclose(
+        data.train.context_target.numpy(), (train_raw - mean) / std, rtol=1e-5, atol=1e-5
+    )
+    val = (np.array(raw[3]) - mean) / std  # the training split's statistics, not its own
+    np.testing.assert_allclose(data.val.context_target.numpy(), np.tile(val, (2 * T, 1)), 1e-5)
+    rows = data.train.targets[[0, -1]]
+    b = data.train.batch(rows)
+    assert b.context_target is not None
+    assert torch.equal(b.context_target, data.train.context_target[rows])
+
+
+def test_the_context_supervision_term_is_the_weighted_squared_error_of_the_first_entries() -> None:
+    z = torch.randn(16, 6, requires_grad=True)
+    target = torch.randn(16, 4)
+    term = objective_module.context_supervision_term(z, target, 0.5)
+    expected = 0.5 * (z[:, :4] - target).square().sum(-1).mean()
+    torch.testing.assert_close(term, expected)
+    term.backward()
+    assert z.grad is not None and torch.count_nonzero(z.grad[:, 4:]) == 0  # the rest stays free
+    for off in (
+        objective_module.context_supervision_term(z, None, 1.0),
+        objective_module.context_supervision_term(z, target, 0.0),
+    ):
+        assert float(off) == 0.0
+
+
+def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_path: Path) -> None:
+    from cadelac.training.loop import context_rmse
+
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=30, noise={"enabled": False})
+    train(dataset, tmp_path / "free", cfg)
+    result = train(dataset, tmp_path / "taught", dataclasses.replace(cfg, context_supervision=10.0))
+    data = load_training_data(dataset, nq=7, n_history=5, payload_context=True)
+    free, taught = (
+        context_rmse(load_model(tmp_path / r, "last"), data.train, 4096) for r in ("free", "taught")
+    )
+    # standardised units: 1 is the training mean's error; a free context is not the payload
+    # (an entry of it may correlate with one by chance, so the means are compared)
+    assert np.mean(taught) < 0.4 and np.mean(taught) < 0.5 * np.mean(free), (taught, free)
+    assert len(result.extra["val_context_rmse"]) == 4
+    header = next(csv.reader((tmp_path / "taught" / "metrics.csv").open()))
+    assert "train_context_supervision" in header
+    rows = list(csv.DictReader((tmp_path / "taught" / "metrics.csv").open()))
+    assert float(rows[-1]["train_context_supervision"]) < float(
+        rows[0]["train_context_supervision"]
+    )
+    assert "val_context_rmse" not in json.loads(
+        (tmp_path / "free" / "train_results.json").read_text()
+    )
+
+
+def test_context_supervision_off_is_the_paper_loss_and_bad_settings_are_refused(
+    dataset: Path, tmp_path: Path
+) -> None:
+    train(dataset, tmp_path / "paper", _cfg(model=SUPERVISED_TINY))
+    train(dataset, tmp_path / "zero", _cfg(model=SUPERVISED_TINY, context_supervision=0.0))
+    assert _same(_weights(tmp_path / "paper"), _weights(tmp_path / "zero"))
+    with pytest.raises(ConfigError, match="context_supervision"):
+        _cfg(model=SUPERVISED_TINY, context_supervision=-1.0)
+    with pytest.raises(ConfigError, match="nz >= 4"):
+        _cfg(context_supervision=1.0)  # TINY's nz = 2
+    with pytest.raises(ConfigError, match="context_supervision"):
+        _cfg(model=SUPERVISED_TINY, context_supervision=float("nan"))
+
+
+def test_a_checkpoint_from_before_context_supervision_resumes_exactly(
+    dataset: Path, tmp_path: Path
+) -> None:
+    train(dataset, tmp_path / "full", _cfg())
+    with pytest.raises(KeyboardInterrupt, match="resume"):
+        train(dataset, tmp_path / "cut", _cfg(), callbacks=_InterruptAt(1, 1))
+    path = tmp_path / "cut" / "checkpoints" / "last.pt"
+    state = torch.load(path, weights_only=True)
+    state["partial_terms"] = state["partial_terms"][:3]  # one term per objective term then
+    torch.save(state, path)
+    train(dataset, tmp_path / "cut", _cfg(), resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "cut"))
