@@ -268,7 +268,8 @@ def load_training_data(
         ValueError: an ``accel_pairing`` other than ``"sample"`` or ``"midpoint"``.
         DatasetError: not a dataset, wrong schema version, joint count different from the
             model's, no split, a split without any full window, or a non-finite sample or
-            non-increasing ``t`` (naming the array and the episode).
+            non-increasing ``t`` (naming the array and the episode); with
+            ``payload_context``, training episodes that all share one payload.
     """
     if accel_pairing not in ("sample", "midpoint"):
         raise ValueError(f"accel_pairing must be 'sample' or 'midpoint', got {accel_pairing!r}")
@@ -302,6 +303,11 @@ def load_training_data(
     val = _windows(path, "val", n_history, nominal, payload_context)
     if train.context_target is not None and val.context_target is not None:
         raw = train.context_target.double()
+        if not bool((raw.std(0) > 0).any()):
+            raise DatasetError(
+                f"{path}: every training episode has the same payload; context_supervision "
+                "needs environments that differ in payload (a simulated collection)"
+            )
         # per row, so an episode weighs by its length, as in the loss; a constant column
         # (every payload on the tool axis, say) is 0 rather than a division by zero
         mean, std = raw.mean(0), raw.std(0).clamp(min=1e-9)

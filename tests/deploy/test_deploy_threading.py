@@ -60,7 +60,9 @@ def test_slow_policy_does_not_delay_the_loop(mode: str, options: dict, slow_ms: 
     # worker and the loop share the cores, and the preemption that adds (many short delays,
     # seen to raise the mean to 1.7 ms) is as large as what blocking would add (~40 solves
     # of 45 ms over ~1,800 cycles: +1 ms); the long cycles below tell the two apart.
-    assert abs(np.median(per) - 1.0) < 0.05
+    # Below 1 ms is the loop catching up on its schedule after the OS preempted it (median
+    # 0.77 ms seen with two trainings sharing the cores); waiting would lengthen cycles.
+    assert 0.5 < np.median(per) < 1.05
     # A loop that waited for solves would stretch one cycle per solve (~40 in this run) to
     # the solve's length; the OS preempting the loop stretches one that far now and then.
     n_solves = int(np.sum(np.isfinite(res.samples["arrival_wall"])))

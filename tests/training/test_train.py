@@ -583,6 +583,21 @@ def test_each_row_carries_its_episodes_standardised_payload(dataset: Path) -> No
     assert torch.equal(b.context_target, data.train.context_target[rows])
 
 
+def test_context_supervision_refuses_a_dataset_of_one_payload(
+    tmp_path: Path, panda_nominal: NominalModel
+) -> None:
+    attrs = DatasetAttrs(
+        robot="panda", dt=0.02, joint_names=panda_nominal.spec.joint_names, config={}, seed=0
+    )
+    b = DatasetBuilder(tmp_path / "one.h5", attrs)
+    for env in range(3):  # what a robot's logs hold: no payload recorded
+        b.write_env(env, [_episode(panda_nominal, env, 0, Payload())])
+    path = b.finalize([0, 1], [2])
+    assert load_training_data(path, nq=7, n_history=5).train.context_target is None
+    with pytest.raises(DatasetError, match="same payload"):
+        load_training_data(path, nq=7, n_history=5, payload_context=True)
+
+
 def test_the_context_supervision_term_is_the_weighted_squared_error_of_the_first_entries() -> None:
     z = torch.randn(16, 6, requires_grad=True)
     target = torch.randn(16, 4)

@@ -1,0 +1,26 @@
+# The defaults' model trained on 1000 payloads (2 trajectories each, the paper's 1.01 M samples)
+# with and without context supervision (the encoder taught the payload's point mass), beside the
+# nominal MPC, on the episodes of friction.yaml (chirp: 100 unseen payloads, direct mode; the
+# figure eight and pick-place in robot mode; evaluation seed 7, the data's is 0).
+#
+#   cadelac benchmark bench/specs/payloads.yaml --run free=R0 --run taught=R1 --out OUT
+#
+# data: `cadelac collect --envs 1000 --trajs 2 --out e1000.h5` (1.01 M samples);
+# R0: `cadelac train --data e1000.h5 --run R0 --preset quick`; R1: the same with
+#     `--set context_supervision=1`.
+description: 1000 training payloads, the context free or taught the payload, beside the nominal MPC
+world: realistic
+horizon: 12
+seeds: [7]
+runs:
+  free: runs/e1000_free
+  taught: runs/e1000_taught
+controllers:
+  - nominal
+  - cadelac
+scenarios:
+  chirp: {envs: 10, trajs: 10}
+  lemniscate: {}
+  pick-place: {}
+settings:
+  default: {}
