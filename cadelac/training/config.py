@@ -124,9 +124,12 @@ class TrainConfig:
             of its inertia than through the jointly trained encoder
             (``bench/bench_oracle_context.py``); this asks the encoder to recover the payload
             from its history, a student of that privileged information in the spirit of RMA's
-            adaptation module (Kumar et al., 2021). Needs
-            ``model.nz >= 4`` and a dataset that knows its payloads (a simulated one);
-            nothing changes online.
+            adaptation module (Kumar et al., 2021). Measured at the demo's size (README,
+            "Teaching the encoder the payload"): κ = 0.1–1 keeps up to 8 times the share on
+            joint 1 and 1.2–3.2 times on the wrist, still ≤ 0.82, steadies the figure eight,
+            and costs 1.6–5.6 times the validation torque error and half again to twice the
+            chirp and pick-place error, so 0 stays the default. Needs ``model.nz >= 4`` and a
+            dataset that knows its payloads (a simulated one); nothing changes online.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
