@@ -1,9 +1,10 @@
 # The defaults' model trained on data collected with a torque dither (collect's
 # torque_dither: white Gaussian torque on the LQR's command, 4 N·m on joints 1-4 and 0.6 N·m
-# on joints 5-7), beside the nominal MPC, on the episodes of friction.yaml (chirp: 100 unseen
-# payloads, direct mode; the figure eight and pick-place in robot mode; evaluation seed 7, the
-# data's is 0). Only the collection differs from friction.yaml's `defaults` run, so the two
-# compare cell by cell; friction.yaml's ekf and oracle cells are the same episodes.
+# on joints 5-7), beside the nominal MPC, on the episodes of friction.yaml (chirp: 100 episodes
+# on 10 unseen payloads, direct mode; the figure eight and pick-place in robot mode;
+# evaluation seed 7, the data's is 0). Only the collection differs from friction.yaml's
+# `defaults` run, so the two compare cell by cell; friction.yaml's ekf and oracle cells are the
+# same episodes.
 #
 #   cadelac benchmark bench/specs/dither.yaml --run dither=R --out OUT
 #

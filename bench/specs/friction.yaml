@@ -1,7 +1,7 @@
 # The defaults (the paper's data and training, the MPC's torque cost on u - u_ref) with and
 # without the residual's learned friction term, beside the baselines, on the episodes of
-# paper-literal-project-mpc.yaml (chirp: 100 unseen payloads, direct mode; the figure eight
-# and pick-place in robot mode; evaluation seed 7, the data's is 0).
+# paper-literal-project-mpc.yaml (chirp: 100 episodes on 10 unseen payloads, direct mode; the
+# figure eight and pick-place in robot mode; evaluation seed 7, the data's is 0).
 #
 #   cadelac benchmark bench/specs/friction.yaml --run defaults=R0 --run friction=R1 --out OUT
 #

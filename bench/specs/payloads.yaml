@@ -1,11 +1,12 @@
-# The defaults' model trained on 1000 payloads (2 trajectories each, the paper's 1.01 M samples)
-# with and without context supervision (the encoder taught the payload's point mass), beside the
-# nominal MPC, on the episodes of friction.yaml (chirp: 100 unseen payloads, direct mode; the
-# figure eight and pick-place in robot mode; evaluation seed 7, the data's is 0).
+# The defaults' model trained on 1000 payloads (2 trajectories each: 1,001,000 samples, about
+# the paper's 1.01 M) with and without context supervision (the encoder taught the payload's
+# point mass), beside the nominal MPC, on the episodes of friction.yaml (chirp: 100 episodes on
+# 10 unseen payloads, direct mode; the figure eight and pick-place in robot mode; evaluation
+# seed 7, the data's is 0).
 #
 #   cadelac benchmark bench/specs/payloads.yaml --run free=R0 --run taught=R1 --out OUT
 #
-# data: `cadelac collect --envs 1000 --trajs 2 --out e1000.h5` (1.01 M samples);
+# data: `cadelac collect --envs 1000 --trajs 2 --out e1000.h5` (1,001,000 samples);
 # R0: `cadelac train --data e1000.h5 --run R0 --preset quick`; R1: the same with
 #     `--set context_supervision=1`.
 description: 1000 training payloads, the context free or taught the payload, beside the nominal MPC

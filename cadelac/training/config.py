@@ -120,8 +120,8 @@ class TrainConfig:
             point mass ``(m, m c)`` of the window's episode (:mod:`cadelac.training.data`):
             the first four context entries are made to *be* the payload, the others stay
             free. 0 (the paper: the context is learned from the torques alone) by default.
-            Why: with the payload given as the context the residual keeps several times more
-            of its inertia than through the jointly trained encoder
+            Why: with the payload given as the context the residual keeps 1.4–9.5 times the
+            share of its inertia per joint that it keeps through the jointly trained encoder
             (``bench/bench_oracle_context.py``); this asks the encoder to recover the payload
             from its history, a student of that privileged information in the spirit of RMA's
             adaptation module (Kumar et al., 2021). Measured at the demo's size (README,

@@ -20,7 +20,8 @@ the history keeps the measured samples, as online.
 
 With ``payload_context`` each row also carries its episode's payload point mass
 ``(m, m c_x, m c_y, m c_z)`` [kg, kg·m] (CoM in the EE frame), standardised with the training
-split's per-row mean and std: the target of
+split's per-row mean and std (a column the training payloads do not vary is 0 in both
+splits): the target of
 :attr:`~cadelac.training.config.TrainConfig.context_supervision`. Only a simulated dataset
 knows it.
 """
@@ -301,21 +302,24 @@ def load_training_data(
     )
     train = _windows(path, "train", n_history, nominal, payload_context)
     val = _windows(path, "val", n_history, nominal, payload_context)
-    if train.context_target is not None and val.context_target is not None:
-        raw = train.context_target.double()
-        if not bool((raw.std(0) > 0).any()):
-            raise DatasetError(
-                f"{path}: every training episode has the same payload; context_supervision "
-                "needs environments that differ in payload (a simulated collection)"
-            )
-        # per row, so an episode weighs by its length, as in the loss; a constant column
-        # (every payload on the tool axis, say) is 0 rather than a division by zero
-        mean, std = raw.mean(0), raw.std(0).clamp(min=1e-9)
-        train.context_target = ((raw - mean) / std).float()
-        val.context_target = ((val.context_target.double() - mean) / std).float()
     for name, ws in (("train", train), ("val", val)):
         if len(ws) == 0:
             raise DatasetError(
                 f"{path}: the {name} split has no episode longer than n_h = {n_history}"
             )
+    if train.context_target is not None and val.context_target is not None:
+        raw = train.context_target.double()
+        std = raw.std(0)
+        if not bool((std > 0).any()):
+            raise DatasetError(
+                f"{path}: every training episode has the same payload; context_supervision "
+                "needs environments that differ in payload (a simulated collection)"
+            )
+        # per row, so an episode weighs by its length, as in the loss. A column the training
+        # payloads do not vary (every payload on the tool axis, say) cannot be learned from
+        # them: it is 0 in both splits, rather than a validation value divided by ~0
+        mean, varies = raw.mean(0), std > 0
+        std = torch.where(varies, std, torch.ones_like(std))
+        train.context_target = ((raw - mean) / std * varies).float()
+        val.context_target = ((val.context_target.double() - mean) / std * varies).float()
     return TrainingData(train, val, nq, tuple(attrs.joint_names), train_envs, val_envs)

@@ -164,9 +164,11 @@ def evaluate(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> tup
 
 @torch.no_grad()
 def context_rmse(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> list[float]:
-    """RMSE of the taught context entries against the payload (standardised units, so 1 is
-    as good as the training mean), per entry ``(m, m c_x, m c_y, m c_z)``, without noise;
-    empty when the windows carry no payload (``context_supervision`` off)."""
+    """RMSE of the taught context entries against the payload, per entry ``(m, m c_x, m c_y,
+    m c_z)``, in standard deviations of the training payloads, without noise; empty when the
+    windows carry no payload (``context_supervision`` off). What guessing the training mean
+    scores on the same windows is :func:`context_mean_guess_rmse` (1 on the training split,
+    not on a handful of validation payloads)."""
     if windows.context_target is None:
         return []
     model.eval()
@@ -178,6 +180,16 @@ def context_rmse(model: ContextualDeLaN, windows: WindowSet, batch_size: int) ->
         sq += (model.encode(b.history)[:, :p] - b.context_target).double().square().sum(0)
     model.train()
     return [float(x) for x in (sq / max(len(windows), 1)).sqrt().cpu()]
+
+
+def context_mean_guess_rmse(windows: WindowSet) -> list[float]:
+    """The :func:`context_rmse` of a context that always says the training payloads' mean:
+    ``sqrt(mean_k p_k²)`` over the windows' target rows, per entry (standardised units);
+    empty without payloads. The baseline ``val_context_rmse`` is read against."""
+    if windows.context_target is None:
+        return []
+    p = windows.context_target[windows.targets].double()
+    return [float(x) for x in p.square().mean(0).sqrt().cpu()]
 
 
 def nominal_rmse(windows: WindowSet) -> Tensor:
@@ -621,6 +633,7 @@ def _finish(
     )
     if val_set.context_target is not None:  # how well the encoder learned the payload
         result.extra["val_context_rmse"] = context_rmse(model, val_set, config.val_batch_size)
+        result.extra["val_context_rmse_mean_guess"] = context_mean_guess_rmse(val_set)
     rd.write_json(RESULTS_FILE, result.to_json())
     plot_loss_curve(metrics, rd.path / LOSS_CURVE_FILE)
     return result
@@ -628,9 +641,9 @@ def _finish(
 
 def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
     """The loss per epoch (log scale) as a PNG: the training loss and, where ``metrics``
-    has them, its weighted terms (fit, inertia prior, self-motion prior; a term that is 0
-    throughout, a prior switched off, is left out), and the validation loss (the fit on the
-    validation environments, without noise)."""
+    has them, its weighted terms (fit, inertia prior, self-motion prior, context
+    supervision; a term that is 0 throughout, one switched off, is left out), and the
+    validation loss (the fit on the validation environments, without noise)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -638,18 +651,22 @@ def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:
 
     epochs = [int(r["epoch"]) for r in metrics]
     fig, ax = plt.subplots(figsize=(6, 4))
-    curves = (
+    # (key, label, line style): a style is a matplotlib linestyle (a name or an on-off dash tuple)
+    curves: tuple[tuple[str, str, str | tuple[int, tuple[int, int]]], ...] = (
         ("train_loss", "train total (with noise)", "-"),
         ("train_fit", "train: fit", "--"),
         ("train_inertia_prior", "train: inertia prior (λ-weighted)", ":"),
         ("train_self_motion_prior", "train: self-motion prior (μ-weighted)", "-."),
+        ("train_context_supervision", "train: context supervision (κ-weighted)", (0, (1, 3))),
         ("val_loss", "validation envs (fit)", "-"),
     )
     for key, label, style in curves:
         values = [float(r[key]) for r in metrics if r.get(key) not in (None, "")]
         if len(values) != len(epochs) or not any(v > 0 for v in values):
             continue
-        ax.plot(epochs, values, style, label=label, marker="." if len(epochs) < 30 else None)
+        ax.plot(
+            epochs, values, linestyle=style, label=label, marker="." if len(epochs) < 30 else None
+        )
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("normalised loss")

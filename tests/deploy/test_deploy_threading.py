@@ -63,6 +63,9 @@ def test_slow_policy_does_not_delay_the_loop(mode: str, options: dict, slow_ms: 
     # Below 1 ms is the loop catching up on its schedule after the OS preempted it (median
     # 0.77 ms seen with two trainings sharing the cores); waiting would lengthen cycles.
     assert 0.5 < np.median(per) < 1.05
+    # Catching up only wins back lost time: the loop is never ahead of its 1 kHz schedule
+    # (a loop that ran fast would finish early; 2 ms for the first and last wake-ups).
+    assert per.sum() > per.size * 1.0 - 2.0, (per.sum(), per.size)
     # A loop that waited for solves would stretch one cycle per solve (~40 in this run) to
     # the solve's length; the OS preempting the loop stretches one that far now and then.
     n_solves = int(np.sum(np.isfinite(res.samples["arrival_wall"])))

@@ -98,6 +98,15 @@ def _weights(run: Path, which: str = "last") -> dict[str, torch.Tensor]:
     return load_model(run, which).state_dict()
 
 
+def _assert_same_metrics(full_run: Path, cut_run: Path) -> None:
+    """The two runs' ``metrics.csv`` agree, epoch by epoch, on the loss and its terms."""
+    full, cut = (list(csv.DictReader((r / "metrics.csv").open())) for r in (full_run, cut_run))
+    assert len(full) == len(cut)
+    for a, b in zip(full, cut, strict=True):
+        for k in ("train_loss", "train_fit", "train_context_supervision", "val_loss"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-9, abs=1e-12), (k, a, b)
+
+
 def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
@@ -386,6 +395,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_exactly(
     assert (state["epoch"], state["batch"]) == (1, 2)  # mid-epoch 2, after its 2nd batch
     train(dataset, tmp_path / "cut", _cfg(), resume=True)
     assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "cut"))
+    _assert_same_metrics(tmp_path / "full", tmp_path / "cut")  # the interrupted epoch's too
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
@@ -570,13 +580,20 @@ def test_each_row_carries_its_episodes_standardised_payload(dataset: Path) -> No
     # env e's episodes are rows [2e T, 2(e + 1) T) of train (envs 0-2) and all of val (env 3)
     train_raw = np.repeat(np.array([raw[e] for e in (0, 1, 2)]), 2 * T, axis=0)
     mean, std = train_raw.mean(0), train_raw.std(0, ddof=1)
-    std[std == 0] = 1e-9
+    varies = std > 0
+    assert varies.tolist() == [True, True, False, True]  # no training payload has m c_y
+    std[~varies] = 1.0
     assert data.train.context_target is not None and data.val.context_target is not None
     np.testing.assert_allclose(
         data.train.context_target.numpy(), (train_raw - mean) / std, rtol=1e-5, atol=1e-5
     )
-    val = (np.array(raw[3]) - mean) / std  # the training split's statistics, not its own
-    np.testing.assert_allclose(data.val.context_target.numpy(), np.tile(val, (2 * T, 1)), 1e-5)
+    # the training split's statistics, not its own; the column the training payloads do not
+    # vary is 0 in validation too (env 3's m c_y = 0.075 is not scaled by ~1/0)
+    val = (np.array(raw[3]) - mean) / std * varies
+    assert val[2] == 0.0 and abs(val[0]) > 0.1
+    np.testing.assert_allclose(
+        data.val.context_target.numpy(), np.tile(val, (2 * T, 1)), rtol=1e-5, atol=1e-6
+    )
     rows = data.train.targets[[0, -1]]
     b = data.train.batch(rows)
     assert b.context_target is not None
@@ -627,6 +644,11 @@ def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_
     # (an entry of it may correlate with one by chance, so the means are compared)
     assert np.mean(taught) < 0.4 and np.mean(taught) < 0.5 * np.mean(free), (taught, free)
     assert len(result.extra["val_context_rmse"]) == 4
+    # the baseline it is read against: a context that always says the training mean
+    assert data.val.context_target is not None
+    guess = data.val.context_target[data.val.targets].double().square().mean(0).sqrt()
+    np.testing.assert_allclose(result.extra["val_context_rmse_mean_guess"], guess, rtol=1e-9)
+    assert result.extra["val_context_rmse_mean_guess"][2] == 0.0  # m c_y: no training spread
     header = next(csv.reader((tmp_path / "taught" / "metrics.csv").open()))
     assert "train_context_supervision" in header
     rows = list(csv.DictReader((tmp_path / "taught" / "metrics.csv").open()))
@@ -642,8 +664,18 @@ def test_context_supervision_off_is_the_paper_loss_and_bad_settings_are_refused(
     dataset: Path, tmp_path: Path
 ) -> None:
     train(dataset, tmp_path / "paper", _cfg(model=SUPERVISED_TINY))
-    train(dataset, tmp_path / "zero", _cfg(model=SUPERVISED_TINY, context_supervision=0.0))
-    assert _same(_weights(tmp_path / "paper"), _weights(tmp_path / "zero"))
+    train(dataset, tmp_path / "taught", _cfg(model=SUPERVISED_TINY, context_supervision=1.0))
+    assert not _same(_weights(tmp_path / "paper"), _weights(tmp_path / "taught"))  # it acts
+    # off, the logged loss is the paper's terms alone: the supervision term is 0 every epoch
+    rows = list(csv.DictReader((tmp_path / "paper" / "metrics.csv").open()))
+    for r in rows:
+        assert float(r["train_context_supervision"]) == 0.0
+        paper_terms = sum(
+            float(r[k]) for k in ("train_fit", "train_inertia_prior", "train_self_motion_prior")
+        )
+        assert float(r["train_loss"]) == pytest.approx(paper_terms, rel=1e-6)
+    taught = list(csv.DictReader((tmp_path / "taught" / "metrics.csv").open()))
+    assert all(float(r["train_context_supervision"]) > 0.0 for r in taught)
     with pytest.raises(ConfigError, match="context_supervision"):
         _cfg(model=SUPERVISED_TINY, context_supervision=-1.0)
     with pytest.raises(ConfigError, match="nz >= 4"):
@@ -664,3 +696,6 @@ def test_a_checkpoint_from_before_context_supervision_resumes_exactly(
     torch.save(state, path)
     train(dataset, tmp_path / "cut", _cfg(), resume=True)
     assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "cut"))
+    # the interrupted epoch's logged terms are the uninterrupted run's: the old partial sums
+    # are read into the paper's terms and the new one starts at 0
+    _assert_same_metrics(tmp_path / "full", tmp_path / "cut")
