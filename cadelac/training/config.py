@@ -130,6 +130,13 @@ class TrainConfig:
             and costs 1.6–5.6 times the validation torque error and half again to twice the
             chirp and pick-place error, so 0 stays the default. Needs ``model.nz >= 4`` and a
             dataset that knows its payloads (a simulated one); nothing changes online.
+        context_supervision_epochs: the context supervision acts in the first this many
+            epochs only, and the loss is the paper's after them (a curriculum: the residual
+            first learns to read the payload from the context, then the context is free to
+            carry the rest); 0 (the default): every epoch. Measured at the demo's size
+            (README, "Teaching the encoder the payload"): the share falls back towards the
+            free context's once the term is gone, so this interpolates between κ = 0 and the
+            constant κ rather than keeping both the share and the fit.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -151,6 +158,7 @@ class TrainConfig:
     context_lead: int = bounded(0, ge=0, le=100_000)
     accel_pairing: str = "sample"
     context_supervision: float = bounded(0.0, ge=0.0, le=1e6)
+    context_supervision_epochs: int = bounded(0, ge=0, le=MAX_EPOCHS)
     compile: str = "auto"
 
     def __post_init__(self) -> None:
@@ -165,6 +173,11 @@ class TrainConfig:
             raise ConfigError(
                 f"context_supervision needs model.nz >= {PAYLOAD_CONTEXT_DIM} (the payload's "
                 f"mass and first moment), got model.nz = {self.model.nz}"
+            )
+        if self.context_supervision_epochs > 0 and self.context_supervision == 0.0:
+            raise ConfigError(
+                "context_supervision_epochs limits the context supervision to the first epochs; "
+                "set context_supervision > 0 with it"
             )
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")

@@ -182,6 +182,15 @@ def context_rmse(model: ContextualDeLaN, windows: WindowSet, batch_size: int) ->
     return [float(x) for x in (sq / max(len(windows), 1)).sqrt().cpu()]
 
 
+def supervision_weight(config: TrainConfig, epoch: int) -> float:
+    """The context supervision's weight ``κ`` in (0-based) ``epoch``:
+    :attr:`~TrainConfig.context_supervision` in the first
+    :attr:`~TrainConfig.context_supervision_epochs` epochs (every epoch where that is 0), 0
+    after them."""
+    n = config.context_supervision_epochs
+    return config.context_supervision if n == 0 or epoch < n else 0.0
+
+
 def context_mean_guess_rmse(windows: WindowSet) -> list[float]:
     """The :func:`context_rmse` of a context that always says the training payloads' mean:
     ``sqrt(mean_k p_k²)`` over the windows' target rows, per entry (standardised units);
@@ -446,7 +455,7 @@ def _train(
                     (
                         terms,
                         context_supervision_term(
-                            z, batch.context_target, config.context_supervision
+                            z, batch.context_target, supervision_weight(config, epoch)
                         ).reshape(1),
                     )
                 )

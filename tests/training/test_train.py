@@ -684,6 +684,31 @@ def test_context_supervision_off_is_the_paper_loss_and_bad_settings_are_refused(
         _cfg(model=SUPERVISED_TINY, context_supervision=float("nan"))
 
 
+def test_context_supervision_epochs_teaches_the_payload_first_then_trains_the_paper_loss(
+    dataset: Path, tmp_path: Path
+) -> None:
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=3, context_supervision=1.0)
+    train(dataset, tmp_path / "always", cfg)
+    train(dataset, tmp_path / "first", dataclasses.replace(cfg, context_supervision_epochs=1))
+    always, first = (
+        list(csv.DictReader((tmp_path / r / "metrics.csv").open())) for r in ("always", "first")
+    )
+    # the same first epoch, then the supervision term is gone from the loss
+    assert float(first[0]["train_loss"]) == pytest.approx(float(always[0]["train_loss"]))
+    assert float(first[0]["train_context_supervision"]) > 0.0
+    for r in first[1:]:
+        assert float(r["train_context_supervision"]) == 0.0
+        paper_terms = sum(
+            float(r[k]) for k in ("train_fit", "train_inertia_prior", "train_self_motion_prior")
+        )
+        assert float(r["train_loss"]) == pytest.approx(paper_terms, rel=1e-6)
+    assert all(float(r["train_context_supervision"]) > 0.0 for r in always)
+    with pytest.raises(ConfigError, match="context_supervision > 0"):
+        _cfg(model=SUPERVISED_TINY, context_supervision_epochs=10)
+    with pytest.raises(ConfigError, match="context_supervision_epochs"):
+        _cfg(model=SUPERVISED_TINY, context_supervision=1.0, context_supervision_epochs=-1)
+
+
 def test_a_checkpoint_from_before_context_supervision_resumes_exactly(
     dataset: Path, tmp_path: Path
 ) -> None:
