@@ -134,9 +134,10 @@ class TrainConfig:
             epochs only, and the loss is the paper's after them (a curriculum: the residual
             first learns to read the payload from the context, then the context is free to
             carry the rest); 0 (the default): every epoch. Measured at the demo's size
-            (README, "Teaching the encoder the payload"): the share falls back towards the
-            free context's once the term is gone, so this interpolates between κ = 0 and the
-            constant κ rather than keeping both the share and the fit.
+            (README, "Teaching the encoder the payload"): joints 1–3's share falls back
+            towards the free context's once the term is gone, the wrist's and joint 4's less
+            so, and the fit, chirp and the share trade as at a constant κ; no setting met the
+            inertia goal.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
