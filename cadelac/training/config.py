@@ -125,19 +125,20 @@ class TrainConfig:
             (``bench/bench_oracle_context.py``); this asks the encoder to recover the payload
             from its history, a student of that privileged information in the spirit of RMA's
             adaptation module (Kumar et al., 2021). Measured at the demo's size (README,
-            "Teaching the encoder the payload"): κ = 0.1–1 keeps up to 8 times the share on
-            joint 1 and 1.2–3.2 times on the wrist, still ≤ 0.82, steadies the figure eight,
+            "Teaching the encoder the payload"): κ = 1 keeps up to 8 times the share on joint
+            1 and 1.2–3.2 times on the wrist (κ = 0.1 up to twice), still ≤ 0.82, narrows
+            the figure eight's seed spread,
             and costs 1.6–5.6 times the validation torque error and half again to twice the
             chirp and pick-place error, so 0 stays the default. Needs ``model.nz >= 4`` and a
             dataset that knows its payloads (a simulated one); nothing changes online.
         context_supervision_epochs: the context supervision acts in the first this many
             epochs only, and the loss is the paper's after them (a curriculum: the residual
             first learns to read the payload from the context, then the context is free to
-            carry the rest); 0 (the default): every epoch. Measured at the demo's size
-            (README, "Teaching the encoder the payload"): joints 1–3's share falls back
-            towards the free context's once the term is gone, the wrist's and joint 4's less
-            so, and the fit, chirp and the share trade as at a constant κ; no setting met the
-            inertia goal.
+            carry the rest); 0 (the default), or as many as ``epochs``: every epoch.
+            Measured at the demo's size (README, "Teaching the encoder the payload"): joints
+            1–3's share falls back towards the free context's once the term is gone, the
+            wrist's and joint 4's less so, and the fit, chirp and the share trade as at a
+            constant κ; no setting met the inertia goal.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where

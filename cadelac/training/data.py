@@ -20,8 +20,8 @@ the history keeps the measured samples, as online.
 
 With ``payload_context`` each row also carries its episode's payload point mass
 ``(m, m c_x, m c_y, m c_z)`` [kg, kg·m] (CoM in the EE frame), standardised with the training
-split's per-row mean and std (a column the training payloads do not vary is 0 in both
-splits): the target of
+split's mean and std over its windows (a column the training payloads do not vary is 0 in
+both splits): the target of
 :attr:`~cadelac.training.config.TrainConfig.context_supervision`. Only a simulated dataset
 knows it.
 """
@@ -309,17 +309,21 @@ def load_training_data(
             )
     if train.context_target is not None and val.context_target is not None:
         raw = train.context_target.double()
-        std = raw.std(0)
-        if not bool((std > 0).any()):
+        # over the rows the loss sees (those with a full history), so an episode weighs by its
+        # number of windows, as in the loss
+        seen = raw.index_select(0, train.targets)
+        # exact comparison, not std > 0: a constant column's std may round to ~1e-17
+        varies = seen.amax(0) > seen.amin(0)
+        if not bool(varies.any()):
             raise DatasetError(
                 f"{path}: every training episode has the same payload; context_supervision "
                 "needs environments that differ in payload (a simulated collection)"
             )
-        # per row, so an episode weighs by its length, as in the loss. A column the training
-        # payloads do not vary (every payload on the tool axis, say) cannot be learned from
-        # them: it is 0 in both splits, rather than a validation value divided by ~0
-        mean, varies = raw.mean(0), std > 0
-        std = torch.where(varies, std, torch.ones_like(std))
+        # A column the training payloads do not vary (every payload on the tool axis, say)
+        # cannot be learned from them: it is 0 in both splits, rather than a validation value
+        # divided by ~0
+        mean = seen.mean(0)
+        std = torch.where(varies, seen.std(0), torch.ones_like(mean))
         train.context_target = ((raw - mean) / std * varies).float()
         val.context_target = ((val.context_target.double() - mean) / std * varies).float()
     return TrainingData(train, val, nq, tuple(attrs.joint_names), train_envs, val_envs)

@@ -579,7 +579,10 @@ def test_each_row_carries_its_episodes_standardised_payload(dataset: Path) -> No
     raw = {0: (0.0, 0, 0, 0), 1: (1.0, 0, 0, 0.05), 2: (2.0, 0.1, 0, 0.2), 3: (1.5, 0, 0.075, 0.12)}
     # env e's episodes are rows [2e T, 2(e + 1) T) of train (envs 0-2) and all of val (env 3)
     train_raw = np.repeat(np.array([raw[e] for e in (0, 1, 2)]), 2 * T, axis=0)
-    mean, std = train_raw.mean(0), train_raw.std(0, ddof=1)
+    # the statistics of the rows the loss sees: those with a full history
+    seen = train_raw[data.train.targets.numpy()]
+    assert len(seen) < len(train_raw)
+    mean, std = seen.mean(0), seen.std(0, ddof=1)
     varies = std > 0
     assert varies.tolist() == [True, True, False, True]  # no training payload has m c_y
     std[~varies] = 1.0
@@ -606,13 +609,15 @@ def test_context_supervision_refuses_a_dataset_of_one_payload(
     attrs = DatasetAttrs(
         robot="panda", dt=0.02, joint_names=panda_nominal.spec.joint_names, config={}, seed=0
     )
-    b = DatasetBuilder(tmp_path / "one.h5", attrs)
-    for env in range(3):  # what a robot's logs hold: no payload recorded
-        b.write_env(env, [_episode(panda_nominal, env, 0, Payload())])
-    path = b.finalize([0, 1], [2])
-    assert load_training_data(path, nq=7, n_history=5).train.context_target is None
-    with pytest.raises(DatasetError, match="same payload"):
-        load_training_data(path, nq=7, n_history=5, payload_context=True)
+    # what a robot's logs hold (no payload recorded), and one payload on every episode
+    for name, payload in (("none", Payload()), ("one", Payload(1.5, (0.0, 0.02, 0.1)))):
+        b = DatasetBuilder(tmp_path / f"{name}.h5", attrs)
+        for env in range(3):
+            b.write_env(env, [_episode(panda_nominal, env, 0, payload)])
+        path = b.finalize([0, 1], [2])
+        assert load_training_data(path, nq=7, n_history=5).train.context_target is None
+        with pytest.raises(DatasetError, match="same payload"):
+            load_training_data(path, nq=7, n_history=5, payload_context=True)
 
 
 def test_the_context_supervision_term_is_the_weighted_squared_error_of_the_first_entries() -> None:
@@ -649,6 +654,10 @@ def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_
     guess = data.val.context_target[data.val.targets].double().square().mean(0).sqrt()
     np.testing.assert_allclose(result.extra["val_context_rmse_mean_guess"], guess, rtol=1e-9)
     assert result.extra["val_context_rmse_mean_guess"][2] == 0.0  # m c_y: no training spread
+    # on the training split the mean guess is off by one standard deviation, by construction
+    from cadelac.training.loop import context_mean_guess_rmse
+
+    np.testing.assert_allclose(context_mean_guess_rmse(data.train), [1, 1, 0, 1], atol=1e-2)
     header = next(csv.reader((tmp_path / "taught" / "metrics.csv").open()))
     assert "train_context_supervision" in header
     rows = list(csv.DictReader((tmp_path / "taught" / "metrics.csv").open()))
@@ -707,6 +716,22 @@ def test_context_supervision_epochs_teaches_the_payload_first_then_trains_the_pa
         _cfg(model=SUPERVISED_TINY, context_supervision_epochs=10)
     with pytest.raises(ConfigError, match="context_supervision_epochs"):
         _cfg(model=SUPERVISED_TINY, context_supervision=1.0, context_supervision_epochs=-1)
+
+
+def test_a_curriculum_run_cut_mid_epoch_resumes_exactly(dataset: Path, tmp_path: Path) -> None:
+    # cut in epoch 2, the last supervised one: the resumed rest of it is still supervised and
+    # epoch 3 is not, as in the uninterrupted run
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=3, context_supervision=1.0)
+    cfg = dataclasses.replace(cfg, context_supervision_epochs=2)
+    train(dataset, tmp_path / "full", cfg)
+    with pytest.raises(KeyboardInterrupt, match="resume"):
+        train(dataset, tmp_path / "cut", cfg, callbacks=_InterruptAt(1, 1))
+    train(dataset, tmp_path / "cut", cfg, resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "cut"))
+    _assert_same_metrics(tmp_path / "full", tmp_path / "cut")
+    rows = list(csv.DictReader((tmp_path / "cut" / "metrics.csv").open()))
+    supervised = [float(r["train_context_supervision"]) > 0.0 for r in rows]
+    assert supervised == [True, True, False]
 
 
 def test_a_checkpoint_from_before_context_supervision_resumes_exactly(
