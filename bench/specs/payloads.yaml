@@ -8,7 +8,7 @@
 #
 # data: `cadelac collect --envs 1000 --trajs 2 --out e1000.h5` (1,001,000 samples);
 # R0: `cadelac train --data e1000.h5 --run R0 --preset quick`; R1: the same with
-#     `--set context_supervision=1` (40 min each with --set threads=1, two side by side on 2
+#     `--set context_supervision=1` (33 min each with --set threads=1, two side by side on 2
 #     cores). Measured (README, "Teaching the encoder the payload"): free 32.7 / 57.7 / 14.6
 #     mm, taught 50.8 / 33.2 / 34.0, nominal 158.2 / 134.3 / 111.6; 4 min 5 s with 2 workers.
 description: 1000 training payloads, the context free or taught the payload, beside the nominal MPC

@@ -127,9 +127,9 @@ class TrainConfig:
             adaptation module (Kumar et al., 2021). Measured at the demo's size (README,
             "Teaching the encoder the payload"): κ = 1 keeps up to 8 times the share on joint
             1 and 1.2–3.2 times on the wrist (κ = 0.1 up to twice), still ≤ 0.82, narrows
-            the figure eight's seed spread,
-            and costs 1.6–5.6 times the validation torque error and half again to twice the
-            chirp and pick-place error, so 0 stays the default. Needs ``model.nz >= 4`` and a
+            the figure eight's seed spread, and costs 1.6–5.6 times the validation torque
+            error and half again to twice the chirp and pick-place error, so 0 stays the
+            default. Needs ``model.nz >= 4`` and a
             dataset that knows its payloads (a simulated one); nothing changes online.
         context_supervision_epochs: the context supervision acts in the first this many
             epochs only, and the loss is the paper's after them (a curriculum: the residual

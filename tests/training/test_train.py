@@ -107,6 +107,13 @@ def _assert_same_metrics(full_run: Path, cut_run: Path) -> None:
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-9, abs=1e-12), (k, a, b)
 
 
+def _paper_terms(row: dict[str, str]) -> float:
+    """A ``metrics.csv`` row's sum of the paper's loss terms (all but the supervision)."""
+    return sum(
+        float(row[k]) for k in ("train_fit", "train_inertia_prior", "train_self_motion_prior")
+    )
+
+
 def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
@@ -679,10 +686,7 @@ def test_context_supervision_off_is_the_paper_loss_and_bad_settings_are_refused(
     rows = list(csv.DictReader((tmp_path / "paper" / "metrics.csv").open()))
     for r in rows:
         assert float(r["train_context_supervision"]) == 0.0
-        paper_terms = sum(
-            float(r[k]) for k in ("train_fit", "train_inertia_prior", "train_self_motion_prior")
-        )
-        assert float(r["train_loss"]) == pytest.approx(paper_terms, rel=1e-6)
+        assert float(r["train_loss"]) == pytest.approx(_paper_terms(r), rel=1e-6)
     taught = list(csv.DictReader((tmp_path / "taught" / "metrics.csv").open()))
     assert all(float(r["train_context_supervision"]) > 0.0 for r in taught)
     with pytest.raises(ConfigError, match="context_supervision"):
@@ -707,10 +711,7 @@ def test_context_supervision_epochs_teaches_the_payload_first_then_trains_the_pa
     assert float(first[0]["train_context_supervision"]) > 0.0
     for r in first[1:]:
         assert float(r["train_context_supervision"]) == 0.0
-        paper_terms = sum(
-            float(r[k]) for k in ("train_fit", "train_inertia_prior", "train_self_motion_prior")
-        )
-        assert float(r["train_loss"]) == pytest.approx(paper_terms, rel=1e-6)
+        assert float(r["train_loss"]) == pytest.approx(_paper_terms(r), rel=1e-6)
     assert all(float(r["train_context_supervision"]) > 0.0 for r in always)
     with pytest.raises(ConfigError, match="context_supervision > 0"):
         _cfg(model=SUPERVISED_TINY, context_supervision_epochs=10)
