@@ -149,14 +149,23 @@ def kill_workers(pool: ProcessPoolExecutor) -> None:
     killed and reaped *before* the pool is shut down: a shutdown first would have the pool
     send stop requests down a queue that the dying workers no longer read (a traceback from
     the pool's feeder thread).
+
+    A worker killed while it was sending a result leaves part of the message in the result
+    pipe, and the pool's manager thread waits in ``recv`` for the rest, forever: the
+    interpreter's exit joins that thread, so the command would hang after its "interrupted"
+    line. Once the workers are dead this process holds the pipe's only write end; closing it
+    turns the wait into an end of file, which the manager handles as a broken pool.
     """
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    result_queue = getattr(pool, "_result_queue", None)
     for p in processes:
         with contextlib.suppress(OSError, ValueError, AttributeError):
             p.kill()
     for p in processes:
         with contextlib.suppress(OSError, ValueError, AssertionError, AttributeError):
             p.join(KILL_JOIN_TIMEOUT_S)
+    with contextlib.suppress(OSError, AttributeError):
+        result_queue._writer.close()  # type: ignore[union-attr]
     manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     if isinstance(manager, threading.Thread):

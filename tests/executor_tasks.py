@@ -36,3 +36,22 @@ def fail_with(shared: object, _: int) -> None:
     from cadelac.errors import ConfigError
 
     raise ConfigError("a task's own error")
+
+
+def half_sent_result(marker: str) -> None:
+    """Writes the first bytes of a result message to the pool's result pipe, then waits:
+    what a worker SIGKILLed in the middle of sending a large result leaves behind. The
+    pool's manager thread then waits in ``recv`` for the rest of the message."""
+    import struct
+    import sys
+    import time
+
+    frame = sys._getframe()
+    while frame is not None and frame.f_code.co_name != "_process_worker":
+        frame = frame.f_back
+    assert frame is not None, "not running in a concurrent.futures worker"
+    writer = frame.f_locals["result_queue"]._writer
+    # A header announcing 1 MiB (multiprocessing.connection's framing), then 10 bytes of it.
+    os.write(writer.fileno(), struct.pack("!i", 1 << 20) + b"x" * 10)
+    Path(marker).touch()
+    time.sleep(600)

@@ -14,7 +14,7 @@ import pytest
 
 from cadelac.errors import ConfigError
 from cadelac.executors import available_executors, make_executor
-from cadelac.procs import WorkerDiedError
+from cadelac.procs import WorkerDiedError, worker_pool
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -90,6 +90,29 @@ def test_a_task_error_is_raised_as_is_and_not_retried() -> None:
 def test_pool_workers_start_single_threaded() -> None:
     got = run("process", tasks.worker_env, 2, None, workers=2)
     assert all(v == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"} for v in got.values())
+
+
+def test_workers_killed_mid_result_leave_no_thread_that_blocks_exit(tmp_path: Path) -> None:
+    """Ctrl-C while a worker is sending a result: the worker is killed with part of the
+    message in the pipe. The pool's manager thread must still end, or the interpreter's exit
+    (which joins it) hangs after the "interrupted" message."""
+    marker = tmp_path / "half_sent"
+    with pytest.raises(KeyboardInterrupt), worker_pool(1) as pool:
+        pool.submit(tasks.half_sent_result, str(marker))
+        deadline = time.monotonic() + 60
+        while not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert marker.exists(), "the worker never started"
+        manager = pool._executor_manager_thread  # type: ignore[attr-defined]
+        result_queue = pool._result_queue  # type: ignore[attr-defined]
+        time.sleep(0.2)  # the manager is now waiting in recv() for the rest
+        raise KeyboardInterrupt
+    try:
+        assert manager is not None
+        manager.join(10)
+        assert not manager.is_alive(), "the pool's manager thread is stuck in recv()"
+    finally:
+        result_queue._writer.close()  # if it is stuck: free it, so this test process can exit
 
 
 @pytest.mark.parametrize(
