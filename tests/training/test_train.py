@@ -28,6 +28,7 @@ from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
 from cadelac.training.data import WindowSet, load_training_data
+from cadelac.training.loop import context_mean_guess_rmse
 from cadelac.training.noise import NoiseAugmenter
 
 TINY: dict[str, Any] = {
@@ -662,8 +663,6 @@ def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_
     np.testing.assert_allclose(result.extra["val_context_rmse_mean_guess"], guess, rtol=1e-9)
     assert result.extra["val_context_rmse_mean_guess"][2] == 0.0  # m c_y: no training spread
     # on the training split the mean guess is off by one standard deviation, by construction
-    from cadelac.training.loop import context_mean_guess_rmse
-
     np.testing.assert_allclose(context_mean_guess_rmse(data.train), [1, 1, 0, 1], atol=1e-2)
     header = next(csv.reader((tmp_path / "taught" / "metrics.csv").open()))
     assert "train_context_supervision" in header
