@@ -20,7 +20,10 @@ with ``ΔH_ii > --tiny`` kg·m² and their count, the median row error
 ``||(H~ - ΔH)_i,:|| / ||ΔH_i,:||`` and the medians of ``ΔH_ii`` and ``H~_ii`` [kg·m²]; below the
 table the median ``||H~ - ΔH||_F / ||ΔH||_F``. The verdict uses the median share over all
 states: PASS when it is >= 0.70 on every joint. ``--per-env`` adds the median share per
-environment. The logic lives in :mod:`cadelac.evaluate.inertia`.
+environment. ``--context payload`` (a run trained with ``context_supervision``) gives the taught
+entries of ``z_k`` the state's true payload and keeps the encoder's others, as ``cadelac eval
+-o context=payload`` does in closed loop: the residual's share with the payload known.
+The logic lives in :mod:`cadelac.evaluate.inertia`.
 
 For a model with the friction term (``--set model.friction=viscous_coulomb``) a second table
 sets its learned viscous ``b`` and Coulomb ``f`` per joint beside the simulated world's
@@ -43,10 +46,12 @@ from rich.table import Table
 
 from cadelac.dynamics.model import ContextualDeLaN
 from cadelac.dynamics.runtime import MODEL_KEY
+from cadelac.errors import CadelacError
 from cadelac.evaluate.inertia import TINY_DELTA_H, InertiaReport, measure_inertia
 from cadelac.io import dataset_fingerprint
 from cadelac.io.rundir import RunDir
 from cadelac.robot import get_robot
+from cadelac.training.data import PayloadStandardisation
 
 GOAL = 0.70
 
@@ -140,6 +145,13 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tiny", type=float, default=TINY_DELTA_H, help="ΔH_ii floor [kg·m²]")
     ap.add_argument("--per-env", action="store_true", help="also a table per environment")
+    ap.add_argument(
+        "--context",
+        choices=("encoder", "payload"),
+        default="encoder",
+        help="payload: the taught entries of z given the true payload (a run trained with "
+        "context_supervision; eval's -o context=payload), the others the encoder's",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args()
 
@@ -152,6 +164,10 @@ def main() -> None:
     model = ContextualDeLaN.from_payload(state[MODEL_KEY]).to(torch.float64).eval()
     model.requires_grad_(False)
     epoch = int(state.get("epoch", -1))
+    try:
+        standard = PayloadStandardisation.from_run(args.run) if args.context == "payload" else None
+    except CadelacError as exc:
+        raise SystemExit(f"error: {exc}") from None
 
     report = measure_inertia(
         model,
@@ -161,6 +177,7 @@ def main() -> None:
         seed=args.seed,
         tiny=args.tiny,
         dtype=torch.float64,
+        payload_context=standard,
     )
     same = extra.get("dataset_fingerprint") == dataset_fingerprint(data)
     envs = ", ".join(
@@ -168,7 +185,7 @@ def main() -> None:
     )
     origin = "the run's training data" if same else "NOT the data the run was trained on"
     header = (
-        f"run {args.run} ({args.which} checkpoint, epoch {epoch})\n"
+        f"run {args.run} ({args.which} checkpoint, epoch {epoch}; context: {args.context})\n"
         f"dataset {data} ({origin}), "
         f"world {report.world}, robot {report.robot}\n"
         f"{len(report.states)} states from {len(report.per_env)} validation environments with "
@@ -198,6 +215,7 @@ def main() -> None:
         out = report.to_json_dict() | {
             "run": str(args.run),
             "checkpoint": args.which,
+            "context": args.context,
             "epoch": epoch,
             "min_mass": args.min_mass,
             "samples_per_env": args.samples,

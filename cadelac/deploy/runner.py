@@ -348,6 +348,8 @@ def check_policy(config: DeployConfig) -> None:
       in an ``OPTIONS`` attribute, else its options are not checked), and option values it
       refuses (:meth:`~cadelac.policies.Policy.check_options` for the loop's ``mpc_dt`` and
       ``horizon``; see :func:`~cadelac.policies.check_policy_options`);
+    * a diagnosis that needs the true payload (:meth:`~cadelac.policies.Policy.uses_true_payload`:
+      cadelac's ``context=payload``), which no deploy tells a policy;
     * a controller built from a trained run (``NEEDS_RUN``: cadelac): a ``--run``
       directory with a best checkpoint.
 
@@ -372,6 +374,12 @@ def check_policy(config: DeployConfig) -> None:
     check_policy_options(
         config.controller, opts, dt=config.loop.mpc_dt, horizon=config.loop.horizon
     )
+    if policy_class(config.controller).uses_true_payload(opts):
+        raise ConfigError(
+            f"these --option values make {config.controller} a diagnosis that needs the "
+            "simulator's true payload, which deploy never tells a policy; use it with "
+            "cadelac eval"
+        )
     if policy_class(config.controller).NEEDS_RUN:
         if not config.run_dir:
             raise ConfigError(f"the {config.controller} controller needs --run DIR (a trained run)")

@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -36,6 +36,9 @@ from torch import Tensor
 from cadelac.errors import DatasetError
 from cadelac.io import open_dataset, validate_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
+
+if TYPE_CHECKING:
+    from cadelac.training.data import PayloadStandardisation
 
 TINY_DELTA_H = 1e-3
 """Default threshold on ``ΔH_ii`` [kg·m²] for the share over non-tiny states."""
@@ -171,16 +174,22 @@ def learned_h(
     *,
     dtype: torch.dtype = torch.float64,
     batch_size: int = 1024,
+    z_first: np.ndarray | None = None,
 ) -> np.ndarray:
     """``H~(q_k, z_k)`` (K, nq, nq) [kg·m²] with ``z_k = model.encode(history_k)``.
 
-    ``dtype`` must match the model's parameters.
+    ``z_first`` (K, m) replaces the first ``m`` entries of every ``z_k`` (the taught payload
+    entries given the truth, ``measure_inertia``'s ``payload_context``). ``dtype`` must match
+    the model's parameters.
     """
     out = []
     for a in range(0, q.shape[0], batch_size):
         h = torch.from_numpy(np.ascontiguousarray(history[a : a + batch_size])).to(dtype)
         qk = torch.from_numpy(np.ascontiguousarray(q[a : a + batch_size])).to(dtype)
         z = model.encode(h)
+        if z_first is not None:
+            first = torch.from_numpy(np.ascontiguousarray(z_first[a : a + batch_size]))
+            z = torch.cat([first.to(z.dtype), z[:, first.shape[1] :]], dim=1)
         out.append(model.delan.mass_matrix(qk, z).double().numpy())
     return np.concatenate(out) if out else np.empty((0, q.shape[1], q.shape[1]))
 
@@ -337,6 +346,7 @@ def measure_inertia(
     seed: int = 0,
     tiny: float = TINY_DELTA_H,
     dtype: torch.dtype = torch.float64,
+    payload_context: PayloadStandardisation | None = None,
 ) -> InertiaReport:
     """Learned ``H~`` against the exact payload ``ΔH`` at validation states of ``path``.
 
@@ -350,6 +360,9 @@ def measure_inertia(
         samples: states per environment.
         seed: state selection.
         tiny: ``ΔH_ii`` threshold [kg·m²] of the non-tiny share.
+        payload_context: for a run taught the payload (``context_supervision``), its
+            standardisation: the taught entries of ``z_k`` are then the state's true payload
+            (``cadelac eval -o context=payload``'s context), the others the encoder's.
     """
     attrs = validate_dataset(path)
     spec = get_robot(attrs.robot)
@@ -358,7 +371,14 @@ def measure_inertia(
         path, int(model.config.n_history), min_mass=min_mass, samples=samples, seed=seed
     )
     delta = payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com)
-    H = learned_h(model, states.history, states.q, dtype=dtype)
+    z_first = (
+        None
+        if payload_context is None
+        else payload_context.apply(
+            np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
+        )
+    )
+    H = learned_h(model, states.history, states.q, dtype=dtype, z_first=z_first)
     per_env: dict[int, InertiaStats] = {}
     payloads: dict[int, tuple[float, tuple[float, float, float]]] = {}
     for env in np.unique(states.env_id):

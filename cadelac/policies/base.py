@@ -122,7 +122,16 @@ class Policy(ABC):
         return None
 
     def set_true_payload(self, payload: Payload) -> None:  # noqa: B027  (a default hook)
-        """The payload actually attached (only the oracle may use it)."""
+        """The payload actually attached, told by the simulated evaluation (only the oracle
+        and diagnoses may use it; see :meth:`uses_true_payload`)."""
+
+    @classmethod
+    def uses_true_payload(cls, options: Mapping[str, Any]) -> bool:
+        """Whether, with these options, the policy needs :meth:`set_true_payload` to do what
+        it says. Only the simulated evaluation tells the payload; deploy refuses such a
+        diagnosis rather than run it blind. (The oracle is exempt: an oracle never told the
+        payload is the nominal MPC, which deploy's tests use.)"""
+        return False
 
     @property
     def warmup_steps(self) -> int:

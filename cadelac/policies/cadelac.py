@@ -7,6 +7,14 @@ is encoded into the context ``z_k`` (low-passed at ``z_cutoff_hz``,
 friction term, zero without one). The residual it predicts is ``H~ qdd + c~ + g~ + d~`` at the
 ``z_k`` used for that step, exactly as the MPC uses it
 (projection and inertia scale included).
+
+``--option context=payload`` is a diagnosis for simulated evaluation, not a controller: for a
+run trained with ``context_supervision > 0`` it replaces the taught context entries
+``z_1..z_4`` by the true payload's standardised point mass ``p = ((m, m c) - mean) * scale``
+(the run's ``context_standardisation``), told by the loop as the oracle is, and keeps the
+encoder's other entries. Against the default (``context=encoder``) it says how much of what the
+controller misses is the encoder's estimate of the payload, and how much the residual's map
+from the payload to torque.
 """
 
 from __future__ import annotations
@@ -25,9 +33,14 @@ from cadelac.errors import ConfigError
 from cadelac.policies.base import PolicyContext
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
+from cadelac.robot.payload import Payload
 
 Z_CUTOFF_HZ = 2.0
 """Default cut-off of the context's first-order low-pass [Hz]."""
+
+CONTEXT_SOURCES = ("encoder", "payload")
+"""Values of the ``context`` option: the encoder's ``z`` (the controller), or its taught
+entries replaced by the true payload (a diagnosis; module docstring)."""
 
 
 @register_policy("cadelac")
@@ -41,20 +54,30 @@ class CaDeLaCPolicy(MPCPolicy):
     """
 
     name = "cadelac"
-    OPTIONS: ClassVar[tuple[str, ...]] = ("mpc", "z_cutoff_hz")
+    OPTIONS: ClassVar[tuple[str, ...]] = ("mpc", "z_cutoff_hz", "context")
     NEEDS_RUN = True
     controller: MPCController
 
     @classmethod
     def check_options(cls, options: Mapping[str, Any], *, dt: float, horizon: int) -> None:
         """``mpc`` as for every MPC policy; ``z_cutoff_hz`` finite, in (0, 1 / (2 dt)] (the
-        context's low-pass below the MPC's Nyquist rate)."""
+        context's low-pass below the MPC's Nyquist rate); ``context`` one of
+        :data:`CONTEXT_SOURCES`."""
         super().check_options(options, dt=dt, horizon=horizon)
+        source = options.get("context", "encoder")
+        if source not in CONTEXT_SOURCES:
+            raise ConfigError(
+                f"--option context must be one of {', '.join(CONTEXT_SOURCES)}, got {source!r}"
+            )
         if "z_cutoff_hz" in options:
             nyquist = 0.5 / dt
             x = coerce(options["z_cutoff_hz"], float, "--option z_cutoff_hz")
             if not 0.0 < x <= nyquist:
                 raise ConfigError(f"--option z_cutoff_hz must be in (0, {nyquist:g}] Hz, got {x:g}")
+
+    @classmethod
+    def uses_true_payload(cls, options: Mapping[str, Any]) -> bool:
+        return options.get("context", "encoder") == "payload"
 
     def __init__(self, context: PolicyContext) -> None:
         if context.run_dir is None:
@@ -69,6 +92,7 @@ class CaDeLaCPolicy(MPCPolicy):
             load_model_bytes,
         )
         from cadelac.online.context import ContextEstimator
+        from cadelac.training.data import PayloadStandardisation
 
         # One sequence per step: extra intra-op threads only add wake-up latency.
         torch.set_num_threads(1)
@@ -87,6 +111,17 @@ class CaDeLaCPolicy(MPCPolicy):
             float(options.get("z_cutoff_hz", Z_CUTOFF_HZ)),
         )
         self._z = np.zeros(runtime.nz)
+        self._standardisation = (
+            PayloadStandardisation.from_run(context.run_dir)
+            if options.get("context", "encoder") == "payload"
+            else None
+        )
+        # the taught entries for the unloaded arm until the loop tells the payload
+        self._p = (
+            None
+            if self._standardisation is None
+            else self._standardisation.apply(np.zeros(len(self._standardisation.mean)))
+        )
         self.controller = cadelac_mpc(self.nominal, export_residual(model), self.settings)
         prediction = self.controller.model
         assert isinstance(prediction, ResidualPrediction)
@@ -106,8 +141,17 @@ class CaDeLaCPolicy(MPCPolicy):
         self._warmup.reset(q, qd)
         self._warm = False
 
+    def set_true_payload(self, payload: Payload) -> None:
+        if self._standardisation is not None:
+            raw = np.r_[payload.mass, payload.mass * payload.com_array]
+            self._p = self._standardisation.apply(raw)
+
     def _observe(self, q: np.ndarray, qd: np.ndarray, tau_prev: np.ndarray | None) -> None:
-        self._z = self.estimator.update(q, qd, tau_prev)
+        z = self.estimator.update(q, qd, tau_prev)
+        if self._p is not None:
+            z = np.array(z, dtype=float)
+            z[: self._p.shape[0]] = self._p
+        self._z = z
 
     def _solve(
         self,

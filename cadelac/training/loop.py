@@ -48,7 +48,13 @@ from cadelac.io.atomic import atomic_path
 from cadelac.io.rundir import RunDir, diff_configs, is_untrained
 from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
-from cadelac.training.data import TrainingData, WindowSet, load_training_data
+from cadelac.training.data import (
+    STANDARDISATION_KEY,
+    TRAIN_RESULTS_FILE,
+    TrainingData,
+    WindowSet,
+    load_training_data,
+)
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import (
     TRAIN_TERMS,
@@ -57,7 +63,7 @@ from cadelac.training.objective import (
     should_compile,
 )
 
-RESULTS_FILE = "train_results.json"
+RESULTS_FILE = TRAIN_RESULTS_FILE
 LOSS_CURVE_FILE = "loss_curve.png"
 # Config keys that may change when a run is resumed (extending the schedule, other hardware).
 RESUMABLE_KEYS = frozenset({"epochs", "device", "threads", "val_batch_size", "compile"})
@@ -643,6 +649,8 @@ def _finish(
     if val_set.context_target is not None:  # how well the encoder learned the payload
         result.extra["val_context_rmse"] = context_rmse(model, val_set, config.val_batch_size)
         result.extra["val_context_rmse_mean_guess"] = context_mean_guess_rmse(val_set)
+    if data.context_standardisation is not None:  # what the taught entries stand for
+        result.extra[STANDARDISATION_KEY] = data.context_standardisation.to_json_dict()
     rd.write_json(RESULTS_FILE, result.to_json())
     plot_loss_curve(metrics, rd.path / LOSS_CURVE_FILE)
     return result

@@ -242,6 +242,7 @@ def test_config_that_cannot_be_stored_is_refused_before_the_run(tmp_path: Path) 
         (["--controller", "nominal", "-o", "z_cutoff_hz=2"], "valid: mpc"),
         (["--controller", "cadelac", "-o", "z_cutoff_hz=.nan"], "z_cutoff_hz"),
         (["--controller", "cadelac", "-o", "z_cutoff_hz=100"], "z_cutoff_hz must be in"),
+        (["--controller", "cadelac", "-o", "context=payload"], "needs the simulator's true"),
         (["--controller", "cadelac"], "needs --run DIR"),
         (["--controller", "no-such"], "unknown controller 'no-such'; available:"),
     ],

@@ -28,6 +28,7 @@ from cadelac.evaluate.inertia import (
 from cadelac.io import open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import train_from_cli
+from cadelac.training.data import PayloadStandardisation
 
 N_H = ModelConfig().n_history
 
@@ -158,3 +159,35 @@ def test_stats_skip_joints_without_payload_inertia() -> None:
     assert s.frob_err_median == pytest.approx(0.2)
     with pytest.raises(ValueError):
         inertia_stats(H[:, :1], D)
+
+
+class _MassFromContext:
+    """H~ = m(z) · J_cᵀ J_c of a unit mass at the val payload's CoM, with the mass read
+    back from the taught entry ``z_1 = (m - mean) · scale``."""
+
+    def __init__(self, payload: Payload, standard: PayloadStandardisation) -> None:
+        self.unit = Payload(1.0, payload.com)
+        self.standard = standard
+
+    def mass_matrix(self, q: Tensor, z: Tensor) -> Tensor:
+        m = z[:, 0].double().numpy() / self.standard.scale[0] + self.standard.mean[0]
+        qs = q.double().numpy()
+        H = [mk * point_mass_inertia(qk, self.unit) for mk, qk in zip(m, qs, strict=True)]
+        return torch.from_numpy(np.stack(H))
+
+
+def test_the_payload_context_gives_the_taught_entries_the_true_payload(
+    work: tuple[Path, Path],
+) -> None:
+    """With the encoder saying 0 (the training mean, 1 kg here) the share is 1 kg / m; with
+    ``payload_context`` the model reads the true mass from z_1 and keeps all of it."""
+    data, _ = work
+    payload = _val_payload(data)
+    standard = PayloadStandardisation((1.0, 0.0, 0.0, 0.0), (2.0, 1.0, 1.0, 1.0))
+    fake = FakeModel(payload, 1.0)
+    fake.delan = _MassFromContext(payload, standard)  # type: ignore[assignment]
+    encoded = measure_inertia(fake, data, samples=20, seed=2).overall
+    told = measure_inertia(fake, data, samples=20, seed=2, payload_context=standard).overall
+    np.testing.assert_allclose(encoded.share_median, 1.0 / payload.mass, rtol=1e-9)
+    np.testing.assert_allclose(told.share_median, 1.0, rtol=1e-9)
+    assert told.frob_err_median == pytest.approx(0.0, abs=1e-9)

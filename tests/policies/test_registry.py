@@ -47,7 +47,7 @@ def test_the_registered_controllers() -> None:
 
 def test_each_policy_declares_its_options() -> None:
     assert {n: policy_class(n).OPTIONS for n in available_policies()} == {
-        "cadelac": ("mpc", "z_cutoff_hz"),
+        "cadelac": ("mpc", "z_cutoff_hz", "context"),
         "ekf": ("mpc", "ekf"),
         "ekf-paper": ("mpc", "ekf"),
         "lqr": ("lqr",),
@@ -77,6 +77,7 @@ def test_each_policy_declares_its_options() -> None:
         ("nominal", {"z_cutoff_hz": 2}, "valid: mpc"),
         ("cadelac", {"z_cutoff_hz": float("nan")}, "z_cutoff_hz"),
         ("cadelac", {"z_cutoff_hz": 100}, "z_cutoff_hz must be in (0, 25] Hz"),
+        ("cadelac", {"context": "truth"}, "context must be one of encoder, payload"),
         ("no-such", {}, "unknown controller 'no-such'; available: cadelac, ekf, ekf-paper"),
     ],
 )

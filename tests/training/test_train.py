@@ -23,11 +23,11 @@ from typer.testing import CliRunner
 
 from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual, load_model
 from cadelac.errors import ConfigError, DatasetError, RunDirError
-from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord
+from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord, open_dataset
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
-from cadelac.training.data import WindowSet, load_training_data
+from cadelac.training.data import PayloadStandardisation, WindowSet, load_training_data
 from cadelac.training.loop import context_mean_guess_rmse
 from cadelac.training.noise import NoiseAugmenter
 
@@ -670,9 +670,59 @@ def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_
     assert float(rows[-1]["train_context_supervision"]) < float(
         rows[0]["train_context_supervision"]
     )
-    assert "val_context_rmse" not in json.loads(
-        (tmp_path / "free" / "train_results.json").read_text()
-    )
+    free_results = json.loads((tmp_path / "free" / "train_results.json").read_text())
+    assert "val_context_rmse" not in free_results
+    assert "context_standardisation" not in free_results
+    # the run says what its taught entries stand for: applied to each row's raw (m, m c) the
+    # recorded standardisation gives the training target (m c_y, not varied, is 0 in both)
+    stored = json.loads((tmp_path / "taught" / "train_results.json").read_text())
+    standard = PayloadStandardisation.from_json_dict(stored["context_standardisation"])
+    assert standard == data.context_standardisation and standard.scale[2] == 0.0
+    with open_dataset(dataset) as ds:
+        mass, com = ds.episode_payloads("val")
+    rows = np.repeat(np.c_[mass, mass[:, None] * com], T, axis=0)
+    np.testing.assert_allclose(standard.apply(rows), data.val.context_target.numpy(), atol=1e-6)
+
+
+def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entries(
+    dataset: Path, tmp_path: Path, panda_nominal: NominalModel
+) -> None:
+    """``-o context=payload``: z_1..z_4 the true payload's standardised point mass, the
+    other entries the encoder's, and a run that was not taught is refused."""
+    from cadelac.policies import PolicyContext, make_policy
+
+    cfg = _cfg(model=SUPERVISED_TINY)
+    train(dataset, tmp_path / "taught", dataclasses.replace(cfg, context_supervision=1.0))
+    train(dataset, tmp_path / "free", cfg)
+    stored = json.loads((tmp_path / "taught" / "train_results.json").read_text())
+    standard = PayloadStandardisation.from_json_dict(stored["context_standardisation"])
+    payload = Payload(2.0, (0.05, 0.0, 0.1))
+
+    def contexts(options: dict[str, Any]) -> np.ndarray:
+        ctx = PolicyContext(panda_nominal, 0.02, 12, run_dir=tmp_path / "taught", options=options)
+        policy = make_policy("cadelac", ctx)
+        q, qd = np.array(panda_nominal.spec.q0), np.zeros(7)
+        ref = np.tile(q, (13, 1))
+        policy.reset(q, qd)
+        policy.set_true_payload(payload)
+        tau = None
+        for _ in range(8):  # past the history's 5 samples: the residual MPC is in charge
+            tau = policy.act(q, qd, ref, 0 * ref, 0 * ref, tau).tau
+        z = policy.context()
+        assert z is not None
+        return z
+
+    told, encoded = contexts({"context": "payload"}), contexts({})
+    np.testing.assert_allclose(told[:4], standard.apply(np.r_[2.0, 2.0 * payload.com_array]))
+    np.testing.assert_array_equal(told[4:], encoded[4:])
+    assert not np.allclose(told[:4], encoded[:4])
+    with pytest.raises(ConfigError, match="context_supervision > 0"):
+        make_policy(
+            "cadelac",
+            PolicyContext(
+                panda_nominal, 0.02, 12, run_dir=tmp_path / "free", options={"context": "payload"}
+            ),
+        )
 
 
 def test_context_supervision_off_is_the_paper_loss_and_bad_settings_are_refused(
