@@ -49,9 +49,9 @@ from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.errors import CadelacError
 from cadelac.evaluate.inertia import TINY_DELTA_H, InertiaReport, measure_inertia
 from cadelac.io import dataset_fingerprint
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.io.rundir import RunDir
 from cadelac.robot import get_robot
-from cadelac.training.data import PayloadStandardisation
 
 GOAL = 0.70
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -35,10 +35,8 @@ from torch import Tensor
 
 from cadelac.errors import DatasetError
 from cadelac.io import open_dataset, validate_dataset
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.robot import NominalModel, Payload, get_robot
-
-if TYPE_CHECKING:
-    from cadelac.training.data import PayloadStandardisation
 
 TINY_DELTA_H = 1e-3
 """Default threshold on ``ΔH_ii`` [kg·m²] for the share over non-tiny states."""

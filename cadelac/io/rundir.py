@@ -59,6 +59,8 @@ if TYPE_CHECKING:
 CONFIG_FILE = "config.yaml"
 META_FILE = "meta.json"
 METRICS_FILE = "metrics.csv"
+TRAIN_RESULTS_FILE = "train_results.json"
+"""A finished training's results (:mod:`cadelac.training.loop`)."""
 CHECKPOINT_DIR = "checkpoints"
 INTERRUPTED_CHECKPOINT = "interrupted.pt"
 """A checkpoint saved in the middle of an epoch (Ctrl-C); never an epoch file, which best.pt

@@ -30,6 +30,7 @@ from cadelac.control.controllers import cadelac_mpc, nominal_mpc
 from cadelac.control.mpc import MPCController, MPCStepResult
 from cadelac.control.prediction_models import ResidualPrediction
 from cadelac.errors import ConfigError
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.policies.base import PolicyContext
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
@@ -92,7 +93,6 @@ class CaDeLaCPolicy(MPCPolicy):
             load_model_bytes,
         )
         from cadelac.online.context import ContextEstimator
-        from cadelac.training.data import PayloadStandardisation
 
         # One sequence per step: extra intra-op threads only add wake-up latency.
         torch.set_num_threads(1)

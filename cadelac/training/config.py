@@ -14,14 +14,12 @@ from typing import Any
 from cadelac.config import bounded, check_fields, from_mapping, merge
 from cadelac.dynamics.model import ModelConfig
 from cadelac.errors import ConfigError
+from cadelac.io.payload_context import PAYLOAD_CONTEXT_DIM
 from cadelac.training.objective import COMPILE_MODES
 
 ACCEL_PAIRINGS: tuple[str, ...] = ("sample", "midpoint")
 """The states the forward-difference acceleration can be fitted at
 (:attr:`TrainConfig.accel_pairing`)."""
-
-PAYLOAD_CONTEXT_DIM = 4
-"""Context entries :attr:`TrainConfig.context_supervision` assigns: ``(m, m c_x, m c_y, m c_z)``."""
 
 MAX_EPOCHS = 1_000_000  # a typo guard (the paper trains 3000)
 

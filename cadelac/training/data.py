@@ -28,20 +28,18 @@ knows it.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from cadelac.errors import ConfigError, DatasetError, RunDirError
+from cadelac.errors import DatasetError
 from cadelac.io import SCHEMA_VERSION, open_dataset
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.robot import NominalModel, get_robot
-from cadelac.training.config import PAYLOAD_CONTEXT_DIM
 
 FIELDS = ("q", "qd", "qdd", "tau_res")
 
@@ -183,67 +181,6 @@ class WindowSet:
         """Per-joint RMS of the target residual torque over the windows (nq,) [N·m]."""
         target = self.dynamics_rows.index_select(0, self.targets)[:, 2 * self.nq :]
         return target.square().mean(0).sqrt()
-
-
-TRAIN_RESULTS_FILE = "train_results.json"
-"""A run's training results (written by :mod:`cadelac.training.loop`)."""
-STANDARDISATION_KEY = "context_standardisation"
-"""Its key holding :class:`PayloadStandardisation` (``context_supervision`` runs only)."""
-
-
-@dataclass(frozen=True)
-class PayloadStandardisation:
-    """``p = (raw - mean) * scale`` per entry of ``(m, m c_x, m c_y, m c_z)`` [kg, kg·m].
-
-    ``scale`` is ``1 / std`` over the training windows, 0 for an entry the training payloads
-    do not vary. Written into a run's ``train_results.json`` (``context_standardisation``) so
-    that the payload a taught context stands for can be recovered from the run alone.
-    """
-
-    mean: tuple[float, ...]
-    scale: tuple[float, ...]
-
-    def apply(self, raw: np.ndarray) -> np.ndarray:
-        """The standardised ``p`` of raw point masses (..., 4)."""
-        return (np.asarray(raw, dtype=np.float64) - np.asarray(self.mean)) * np.asarray(self.scale)
-
-    def to_json_dict(self) -> dict[str, list[float]]:
-        return {"mean": list(self.mean), "scale": list(self.scale)}
-
-    @classmethod
-    def from_run(cls, run: str | os.PathLike[str]) -> PayloadStandardisation:
-        """The ``context_standardisation`` in ``run``'s ``train_results.json`` (written by
-        ``cadelac train`` for ``context_supervision > 0``).
-
-        Raises:
-            ConfigError: the run has none (not taught, or trained before it was recorded).
-            RunDirError: it is malformed.
-        """
-        path = Path(run) / TRAIN_RESULTS_FILE
-        try:
-            results = json.loads(path.read_text())
-        except (OSError, ValueError):
-            results = None
-        if not isinstance(results, dict) or STANDARDISATION_KEY not in results:
-            raise ConfigError(
-                f"the payload context needs a run trained with context_supervision > 0; {path} "
-                f"has no {STANDARDISATION_KEY} (a run trained before it was recorded writes it "
-                f"on `cadelac train --run {run} --resume` with its own --epochs)"
-            )
-        return cls.from_json_dict(results[STANDARDISATION_KEY])
-
-    @classmethod
-    def from_json_dict(cls, d: object) -> PayloadStandardisation:
-        """Raises RunDirError on anything but two lists of 4 finite numbers."""
-        try:
-            mean = tuple(float(x) for x in d["mean"])  # type: ignore[index]
-            scale = tuple(float(x) for x in d["scale"])  # type: ignore[index]
-        except (KeyError, TypeError, ValueError):
-            raise RunDirError(f"context_standardisation is malformed: {d!r}") from None
-        n = PAYLOAD_CONTEXT_DIM
-        if len(mean) != n or len(scale) != n or not np.all(np.isfinite(mean + scale)):
-            raise RunDirError(f"context_standardisation needs {n} finite means and scales")
-        return cls(mean, scale)
 
 
 @dataclass(frozen=True)

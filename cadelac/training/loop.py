@@ -45,16 +45,11 @@ from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import dataset_fingerprint, validate_dataset
 from cadelac.io.atomic import atomic_path
-from cadelac.io.rundir import RunDir, diff_configs, is_untrained
+from cadelac.io.payload_context import STANDARDISATION_KEY
+from cadelac.io.rundir import TRAIN_RESULTS_FILE, RunDir, diff_configs, is_untrained
 from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
-from cadelac.training.data import (
-    STANDARDISATION_KEY,
-    TRAIN_RESULTS_FILE,
-    TrainingData,
-    WindowSet,
-    load_training_data,
-)
+from cadelac.training.data import TrainingData, WindowSet, load_training_data
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import (
     TRAIN_TERMS,

@@ -26,9 +26,9 @@ from cadelac.evaluate.inertia import (
     sample_val_states,
 )
 from cadelac.io import open_dataset
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import train_from_cli
-from cadelac.training.data import PayloadStandardisation
 
 N_H = ModelConfig().n_history
 

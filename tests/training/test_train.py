@@ -24,10 +24,11 @@ from typer.testing import CliRunner
 from cadelac.dynamics import ContextualDeLaN, ModelConfig, export_residual, load_model
 from cadelac.errors import ConfigError, DatasetError, RunDirError
 from cadelac.io import REQUIRED_ARRAYS, DatasetAttrs, DatasetBuilder, EpisodeRecord, open_dataset
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
-from cadelac.training.data import PayloadStandardisation, WindowSet, load_training_data
+from cadelac.training.data import WindowSet, load_training_data
 from cadelac.training.loop import context_mean_guess_rmse
 from cadelac.training.noise import NoiseAugmenter
 
@@ -716,6 +717,13 @@ def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entri
     np.testing.assert_allclose(told[:4], standard.apply(np.r_[2.0, 2.0 * payload.com_array]))
     np.testing.assert_array_equal(told[4:], encoded[4:])
     assert not np.allclose(told[:4], encoded[:4])
+    for bad in (
+        {"mean": [0.0] * 3, "scale": [1.0] * 3},
+        {"mean": [math.nan] * 4, "scale": [1.0] * 4},
+        [],
+    ):
+        with pytest.raises(RunDirError, match="context_standardisation"):
+            PayloadStandardisation.from_json_dict(bad)
     with pytest.raises(ConfigError, match="context_supervision > 0"):
         make_policy(
             "cadelac",
