@@ -116,6 +116,20 @@ def rows_delta_h(nominal: NominalModel, q: np.ndarray, descriptor: np.ndarray) -
     return torch.from_numpy(payload_delta_h(nominal, q, mass, com)).float()
 
 
+def forward_rows(nominal: NominalModel, ws: WindowSet) -> tuple[Tensor, Tensor]:
+    """Per row of ``ws``'s DeLaN rows ``[q, qd, tau_res]``: the nominal mass matrix ``H(q)``
+    (N, nq, nq) [kg·m²] and the torque left for acceleration, ``tau - (C qd + g)(q, qd)``
+    (N, nq) [N·m], with ``tau = tau_res + RNEA_nom(q, qd, qdd)`` the commanded torque."""
+    nq = ws.nq
+    rows = ws.dynamics_rows.double().numpy()
+    q, qd, res = rows[:, :nq], rows[:, nq : 2 * nq], rows[:, 2 * nq :]
+    qdd = ws.qdd.double().numpy()
+    tau = res + nominal.rnea_batch(q, qd, qdd)
+    net = tau - nominal.rnea_batch(q, qd, np.zeros_like(qdd))
+    H = np.stack([nominal.mass_matrix(qk) for qk in q]).astype(np.float32)
+    return torch.from_numpy(H), torch.from_numpy(net.astype(np.float32))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", required=True, help="training dataset")
@@ -144,6 +158,12 @@ def main() -> None:
         "at the sample time (true, with its exact residual torque; a diagnosis)",
     )
     ap.add_argument("--no-noise", action="store_true", help="train without noise augmentation")
+    ap.add_argument(
+        "--forward",
+        action="store_true",
+        help="fit the forward dynamics, the measured qdd from the exact commanded torque, "
+        "instead of the residual torque (needs --no-noise; see the module docstring)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -151,6 +171,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.epochs < 1 or args.batch < 1 or not (math.isfinite(args.lr) and args.lr > 0):
         ap.error("--epochs and --batch must be >= 1 and --lr a positive number")
+    if args.forward and (args.supervised or not args.no_noise):
+        ap.error(
+            "--forward needs --no-noise (its rows hold the measured state) and not --supervised"
+        )
     torch.set_num_threads(args.threads)
     console = Console(width=120)
 
@@ -193,7 +217,22 @@ def main() -> None:
         )
         dH_scale = float(dH_train[data.train.targets].square().sum((1, 2)).mean())
 
-    def loss_of(b: WindowBatch, rows: Tensor, z: Tensor, dH: Tensor | None) -> Tensor:
+    fwd_train = fwd_val = None
+    qdd_scale = train.qdd.index_select(0, train.targets).std(0)
+    if args.forward:  # per row H_nom(q) and tau - (C qd + g)_nom
+        fwd_train, fwd_val = (forward_rows(nominal, ws) for ws in (train, val))
+
+    def loss_of(
+        b: WindowBatch,
+        rows: Tensor,
+        z: Tensor,
+        dH: Tensor | None,
+        fwd: tuple[Tensor, Tensor] | None,
+    ) -> Tensor:
+        if fwd is not None:  # the measured qdd from the exact torque: noise in the target only
+            H_nom, tau_net = (x.index_select(0, rows) for x in fwd)
+            qdd = delan.forward_dynamics(b.q, b.qd, tau_net, z, H_nom, torch.zeros_like(tau_net))
+            return ((qdd - b.qdd) / qdd_scale).square().mean()
         if dH is None:  # the paper's loss (no prior): the residual torque
             terms = objective_terms(
                 delan, b.q, b.qd, b.qdd, z, b.tau_res, scale, None, 0.0, None, None, 0.0
@@ -202,18 +241,24 @@ def main() -> None:
         err = delan.mass_matrix(b.q, z) - dH[rows]
         return err.square().sum((1, 2)).mean() / dH_scale
 
-    def fit_of(ws: WindowSet, z: Tensor, dH: Tensor | None, targets: Tensor) -> float:
+    def fit_of(
+        ws: WindowSet,
+        z: Tensor,
+        dH: Tensor | None,
+        targets: Tensor,
+        fwd: tuple[Tensor, Tensor] | None,
+    ) -> float:
         """The loss over ``targets`` rows of ``ws``, without noise (the selection's measure)."""
         with torch.no_grad():
             total, n = 0.0, 0
             for a in range(0, targets.numel(), 8192):
                 rows = targets[a : a + 8192]
-                loss = loss_of(ws.batch(rows), rows, z[rows], dH)
+                loss = loss_of(ws.batch(rows), rows, z[rows], dH, fwd)
                 total, n = total + float(loss) * rows.numel(), n + rows.numel()
         return total / n
 
     def val_loss() -> float:
-        return fit_of(val, z_val, dH_val, val.targets)
+        return fit_of(val, z_val, dH_val, val.targets, fwd_val)
 
     # ~8k fixed training windows: the training fit beside the validation one tells
     # underfitting (both high) from a failure to generalise to unseen payloads (val only)
@@ -229,18 +274,19 @@ def main() -> None:
             rows = perm[a : a + args.batch]
             b = augment(train.batch(rows, measured), gen)
             opt.zero_grad(set_to_none=True)
-            loss_of(b, rows, z_train[rows], dH_train).backward()
+            loss_of(b, rows, z_train[rows], dH_train, fwd_train).backward()
             opt.step()
         loss = val_loss()
         if loss < best:
             best, best_epoch, best_state = loss, epoch + 1, copy.deepcopy(delan.state_dict())
         if (epoch + 1) % 10 == 0 or epoch == 0:
             console.print(
-                f"epoch {epoch + 1}: train fit {fit_of(train, z_train, dH_train, train_probe):.4f}"
+                f"epoch {epoch + 1}: train fit "
+                f"{fit_of(train, z_train, dH_train, train_probe, fwd_train):.4f}"
                 f", val fit {loss:.4f} (best {best:.4f} at {best_epoch})"
             )
     delan.load_state_dict(best_state)
-    train_fit = fit_of(train, z_train, dH_train, train_probe)
+    train_fit = fit_of(train, z_train, dH_train, train_probe, fwd_train)
     minutes = (time.perf_counter() - t0) / 60
 
     states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
@@ -271,13 +317,20 @@ def main() -> None:
             *(f"{x:.2f}" for x in joint.share_median),
             f"{joint.frob_err_median:.2f}",
         )
+    loss_name = (
+        "||H~ - ΔH||² (supervised)"
+        if args.supervised
+        else "forward dynamics (qdd)"
+        if args.forward
+        else "residual torque"
+    )
     console.print(
         f"data {args.data} ({len(train)} training windows, world {world}); residual DeLaN "
         f"hidden {tuple(args.hidden)}, eps {args.eps}, friction term {mc.friction}, "
         f"{args.epochs} epochs at lr {args.lr} (fit at the best epoch: train {train_fit:.4f}, "
         f"val {best:.4f}), "
         f"noise {'off' if args.no_noise else 'on'}, acceleration {args.accel}, loss "
-        f"{'||H~ - ΔH||² (supervised)' if args.supervised else 'residual torque'}; "
+        f"{loss_name}; "
         f"{minutes:.1f} min"
     )
     console.print(table)
@@ -291,6 +344,7 @@ def main() -> None:
             "friction": mc.friction,
             "supervised": args.supervised,
             "accel": args.accel,
+            "forward": args.forward,
             "best_epoch": best_epoch,
             "best_val_fit": best,
             "train_fit": train_fit,
