@@ -36,6 +36,14 @@ keeps above ``--accel measured`` is what the finite-difference acceleration (its
 zero-order hold's mean over 20 ms) costs. No robot measures ``qdd_true``; it is a diagnosis.
 ``--accel midpoint`` keeps the finite difference but pairs it with the step's mean state, which a
 robot does have (see :func:`accel_rows`).
+
+``--forward`` fits the forward dynamics instead of the residual torque:
+``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
+``qdd``, each joint scaled by its standard deviation (:func:`forward_rows`). The commanded
+torque is exact, so the acceleration's noise is in the target only, where the residual-torque
+loss has it in the input and the target (``bench/bench_accel_bias.py``). It needs
+``--no-noise``. Measured on 1000 payloads it is not the remedy (README, "The acceleration's
+noise"): it overestimates the inertia 2-10 times.
 """
 
 from __future__ import annotations
