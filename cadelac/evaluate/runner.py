@@ -304,7 +304,8 @@ def _check_run_dir(config: EvalConfig) -> tuple[str | None, bytes | None]:
 
     For a controller built from a trained run (``NEEDS_RUN``: cadelac), it must be one
     ``cadelac train`` made, with a readable ``config.yaml`` and ``meta.json``
-    (:meth:`RunDir.open`) and a best checkpoint.
+    (:meth:`RunDir.open`) and a best checkpoint, and one the policy's options can use
+    (:meth:`~cadelac.policies.Policy.check_run`).
     The digest ties stored episodes to the weights that produced them, so a resumed
     evaluation never mixes episodes of two models.
     """
@@ -321,6 +322,7 @@ def _check_run_dir(config: EvalConfig) -> tuple[str | None, bytes | None]:
                 f"{p} was trained for the '{arm}' arm; evaluating it on '{config.robot}' would "
                 f"mix two arms' models (pass --robot {arm})"
             )
+        policy_class(config.controller).check_run(p, dict(config.options or {}))
         p = RunDir.open(p).checkpoint_path("best")
     if not p.is_file():
         return None, None

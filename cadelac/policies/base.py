@@ -125,6 +125,14 @@ class Policy(ABC):
         """The payload actually attached, told by the simulated evaluation (only the oracle
         and diagnoses may use it; see :meth:`uses_true_payload`)."""
 
+    @classmethod  # noqa: B027  (a default hook)
+    def check_run(cls, run_dir: Path, options: Mapping[str, Any]) -> None:
+        """Refuse, before any work, a trained run (``NEEDS_RUN``) these options cannot use.
+
+        Raises:
+            ConfigError, RunDirError: one line naming what the run lacks.
+        """
+
     @classmethod
     def uses_true_payload(cls, options: Mapping[str, Any]) -> bool:
         """Whether, with these options, the policy needs :meth:`set_true_payload` to do what

@@ -80,6 +80,12 @@ class CaDeLaCPolicy(MPCPolicy):
     def uses_true_payload(cls, options: Mapping[str, Any]) -> bool:
         return options.get("context", "encoder") == "payload"
 
+    @classmethod
+    def check_run(cls, run_dir: Path, options: Mapping[str, Any]) -> None:
+        """``context=payload`` needs the run's recorded standardisation."""
+        if cls.uses_true_payload(options):
+            PayloadStandardisation.from_run(run_dir)
+
     def __init__(self, context: PolicyContext) -> None:
         if context.run_dir is None:
             raise ConfigError("the cadelac controller needs --run DIR (a trained run)")

@@ -724,6 +724,20 @@ def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entri
     ):
         with pytest.raises(RunDirError, match="context_standardisation"):
             PayloadStandardisation.from_json_dict(bad)
+    # eval refuses it before it writes anything
+    from cadelac.evaluate import EvalConfig, ScenarioConfig, evaluate
+
+    out = tmp_path / "eval"
+    scenario = ScenarioConfig(envs=1, trajs=1, seed=3, duration=1.0)
+    untaught = EvalConfig(
+        controller="cadelac",
+        run_dir=str(tmp_path / "free"),
+        options={"context": "payload"},
+        scenario_config=scenario,
+    )
+    with pytest.raises(ConfigError, match="context_supervision > 0"):
+        evaluate(untaught, out)
+    assert not out.exists()
     with pytest.raises(ConfigError, match="context_supervision > 0"):
         make_policy(
             "cadelac",
