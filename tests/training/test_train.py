@@ -692,7 +692,7 @@ def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entri
     other entries the encoder's, and a run that was not taught is refused."""
     from cadelac.policies import PolicyContext, make_policy
 
-    cfg = _cfg(model=SUPERVISED_TINY)
+    cfg = _cfg(model=SUPERVISED_TINY | {"nz": 6})  # two entries stay free
     train(dataset, tmp_path / "taught", dataclasses.replace(cfg, context_supervision=1.0))
     train(dataset, tmp_path / "free", cfg)
     stored = json.loads((tmp_path / "taught" / "train_results.json").read_text())
@@ -715,6 +715,7 @@ def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entri
 
     told, encoded = contexts({"context": "payload"}), contexts({})
     np.testing.assert_allclose(told[:4], standard.apply(np.r_[2.0, 2.0 * payload.com_array]))
+    assert told.shape == (6,)
     np.testing.assert_array_equal(told[4:], encoded[4:])
     assert not np.allclose(told[:4], encoded[:4])
     for bad in (
