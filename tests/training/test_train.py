@@ -706,9 +706,12 @@ def test_the_payload_context_diagnosis_puts_the_true_payload_in_the_taught_entri
         ref = np.tile(q, (13, 1))
         policy.reset(q, qd)
         policy.set_true_payload(payload)
-        tau = None
-        for _ in range(8):  # past the history's 5 samples: the residual MPC is in charge
-            tau = policy.act(q, qd, ref, 0 * ref, 0 * ref, tau).tau
+        # the same measured history for both (the torque applied, not the policy's own), so
+        # that the encoder's entries can be compared; past the history's 5 samples the
+        # residual MPC is in charge
+        tau = panda_nominal.gravity(q)
+        for k in range(8):
+            policy.act(q, qd, ref, 0 * ref, 0 * ref, None if k == 0 else tau)
         z = policy.context()
         assert z is not None
         return z
