@@ -40,6 +40,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from cadelac.dynamics.model import ModelConfig
 from cadelac.evaluate.inertia import payload_delta_h, sample_val_states
 from cadelac.io import open_dataset, validate_dataset
 from cadelac.robot import NominalModel, get_robot
@@ -54,6 +55,8 @@ def main() -> None:
     ap.add_argument("--augment", action="store_true", help="add training's var_qdd (see above)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    if args.states < 1:
+        ap.error("--states must be >= 1")
 
     attrs = validate_dataset(args.data)
     spec = get_robot(attrs.robot)
@@ -71,7 +74,9 @@ def main() -> None:
     rng = np.random.default_rng(0)
     idx = rng.choice(q.shape[0], size=min(args.states, q.shape[0]), replace=False)
     h_nom = np.median([np.diag(nominal.mass_matrix(q[i])) for i in idx], axis=0)
-    states = sample_val_states(args.data, 15, min_mass=1.0, samples=200, seed=0)
+    states = sample_val_states(
+        args.data, ModelConfig().n_history, min_mass=1.0, samples=200, seed=0
+    )
     dh = np.median(
         np.diagonal(
             payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com),

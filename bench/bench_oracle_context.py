@@ -226,9 +226,10 @@ def main() -> None:
         dH_scale = float(dH_train[data.train.targets].square().sum((1, 2)).mean())
 
     fwd_train = fwd_val = None
-    qdd_scale = train.qdd.index_select(0, train.targets).std(0)
-    if args.forward:  # per row H_nom(q) and tau - (C qd + g)_nom
+    qdd_scale = torch.ones(mc.nq)
+    if args.forward:  # per row H_nom(q), tau - (C qd + g)_nom, and each joint's qdd scale
         fwd_train, fwd_val = (forward_rows(nominal, ws) for ws in (train, val))
+        qdd_scale = train.qdd.index_select(0, train.targets).std(0)
 
     def loss_of(
         b: WindowBatch,

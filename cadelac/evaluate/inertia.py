@@ -35,7 +35,7 @@ from torch import Tensor
 
 from cadelac.errors import DatasetError
 from cadelac.io import open_dataset, validate_dataset
-from cadelac.io.payload_context import PayloadStandardisation
+from cadelac.io.payload_context import PayloadStandardisation, point_mass
 from cadelac.robot import NominalModel, Payload, get_robot
 
 TINY_DELTA_H = 1e-3
@@ -372,9 +372,7 @@ def measure_inertia(
     z_first = (
         None
         if payload_context is None
-        else payload_context.apply(
-            np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
-        )
+        else payload_context.apply(point_mass(states.payload_mass, states.payload_com))
     )
     H = learned_h(model, states.history, states.q, dtype=dtype, z_first=z_first)
     per_env: dict[int, InertiaStats] = {}

@@ -23,6 +23,14 @@ from cadelac.io.rundir import TRAIN_RESULTS_FILE
 PAYLOAD_CONTEXT_DIM = 4
 """Context entries a taught context assigns: ``(m, m c_x, m c_y, m c_z)``."""
 
+
+def point_mass(mass: np.ndarray | float, com: np.ndarray) -> np.ndarray:
+    """The raw ``(m, m c_x, m c_y, m c_z)`` (..., 4) [kg, kg·m] of masses (...,) [kg] at
+    centres of mass (..., 3) [m, EE frame]: what a taught context's target is made of."""
+    m = np.asarray(mass, dtype=np.float64)
+    return np.concatenate([m[..., None], m[..., None] * np.asarray(com)], axis=-1)
+
+
 STANDARDISATION_KEY = "context_standardisation"
 """Its key holding :class:`PayloadStandardisation` (``context_supervision`` runs only)."""
 

@@ -30,7 +30,7 @@ from cadelac.control.controllers import cadelac_mpc, nominal_mpc
 from cadelac.control.mpc import MPCController, MPCStepResult
 from cadelac.control.prediction_models import ResidualPrediction
 from cadelac.errors import ConfigError
-from cadelac.io.payload_context import PayloadStandardisation
+from cadelac.io.payload_context import PayloadStandardisation, point_mass
 from cadelac.policies.base import PolicyContext
 from cadelac.policies.mpc import MPCPolicy
 from cadelac.policies.registry import register_policy
@@ -149,8 +149,7 @@ class CaDeLaCPolicy(MPCPolicy):
 
     def set_true_payload(self, payload: Payload) -> None:
         if self._standardisation is not None:
-            raw = np.r_[payload.mass, payload.mass * payload.com_array]
-            self._p = self._standardisation.apply(raw)
+            self._p = self._standardisation.apply(point_mass(payload.mass, payload.com_array))
 
     def _observe(self, q: np.ndarray, qd: np.ndarray, tau_prev: np.ndarray | None) -> None:
         z = self.estimator.update(q, qd, tau_prev)
