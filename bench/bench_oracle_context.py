@@ -37,6 +37,11 @@ zero-order hold's mean over 20 ms) costs. No robot measures ``qdd_true``; it is 
 ``--accel midpoint`` keeps the finite difference but pairs it with the step's mean state, which a
 robot does have (see :func:`accel_rows`).
 
+``--accel-noise-correction`` keeps the residual-torque loss and subtracts the acceleration
+noise's expected share of it (:func:`cadelac.training.objective.accel_noise_correction`, what
+``cadelac train --set accel_noise_correction=true`` does): the data's ``2 σ_qd² / dt²`` from the
+collection's recorded sensor noise, and the augmentation's ``var_qdd`` unless ``--no-noise``.
+
 ``--forward`` fits the forward dynamics instead of the residual torque:
 ``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
 ``qdd``, each joint scaled by its standard deviation (:func:`forward_rows`). The commanded
@@ -72,7 +77,13 @@ from cadelac.io import open_dataset
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.training.config import NoiseConfig
-from cadelac.training.data import WindowBatch, WindowSet, load_training_data, step_mean_state
+from cadelac.training.data import (
+    WindowBatch,
+    WindowSet,
+    accel_noise_variance,
+    load_training_data,
+    step_mean_state,
+)
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import objective_terms
 
@@ -172,6 +183,13 @@ def main() -> None:
         help="fit the forward dynamics, the measured qdd from the exact commanded torque, "
         "instead of the residual torque (needs --no-noise; see the module docstring)",
     )
+    ap.add_argument(
+        "--accel-noise-correction",
+        action="store_true",
+        help="subtract the acceleration noise's expected share of the fit "
+        "(cadelac.training.objective.accel_noise_correction; the data's variance from its "
+        "recorded sensor noise, and the augmentation's where it is on)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -179,6 +197,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.epochs < 1 or args.batch < 1 or not (math.isfinite(args.lr) and args.lr > 0):
         ap.error("--epochs and --batch must be >= 1 and --lr a positive number")
+    if args.accel_noise_correction and (args.forward or args.supervised or args.accel == "true"):
+        ap.error("--accel-noise-correction corrects the residual-torque fit of a measured qdd")
     if args.forward and (args.supervised or not args.no_noise):
         ap.error(
             "--forward needs --no-noise (its rows hold the measured state) and not --supervised"
@@ -231,20 +251,50 @@ def main() -> None:
         fwd_train, fwd_val = (forward_rows(nominal, ws) for ws in (train, val))
         qdd_scale = train.qdd.index_select(0, train.targets).std(0)
 
+    h_nom_train = h_nom_val = accel_var = aug_var = None
+    if args.accel_noise_correction:  # H_nom at every DeLaN row, and the noise's variances
+        h_nom_train, h_nom_val = (
+            torch.from_numpy(
+                nominal.mass_matrix_batch(ws.dynamics_rows[:, : mc.nq].double().numpy())
+            ).float()
+            for ws in (train, val)
+        )
+        accel_var = torch.from_numpy(accel_noise_variance(args.data, mc.nq)).float()
+        if not args.no_noise:
+            aug_var = torch.tensor(NoiseConfig().var_qdd)
+        console.print(f"acceleration noise variance {accel_var.tolist()} rad²/s⁴")
+
     def loss_of(
         b: WindowBatch,
         rows: Tensor,
         z: Tensor,
         dH: Tensor | None,
         fwd: tuple[Tensor, Tensor] | None,
+        h_nom_rows: Tensor | None,
+        aug: Tensor | None,
     ) -> Tensor:
         if fwd is not None:  # the measured qdd from the exact torque: noise in the target only
             H_nom, tau_net = (x.index_select(0, rows) for x in fwd)
             qdd = delan.forward_dynamics(b.q, b.qd, tau_net, z, H_nom, torch.zeros_like(tau_net))
             return ((qdd - b.qdd) / qdd_scale).square().mean()
         if dH is None:  # the paper's loss (no prior): the residual torque
+            h_nom = None if h_nom_rows is None else h_nom_rows.index_select(0, rows)
             terms = objective_terms(
-                delan, b.q, b.qd, b.qdd, z, b.tau_res, scale, None, 0.0, None, None, 0.0
+                delan,
+                b.q,
+                b.qd,
+                b.qdd,
+                z,
+                b.tau_res,
+                scale,
+                None,
+                0.0,
+                None,
+                None,
+                0.0,
+                h_nom,
+                accel_var,
+                aug if h_nom is not None else None,
             )
             return terms[0]
         err = delan.mass_matrix(b.q, z) - dH[rows]
@@ -256,18 +306,19 @@ def main() -> None:
         dH: Tensor | None,
         targets: Tensor,
         fwd: tuple[Tensor, Tensor] | None,
+        h_nom_rows: Tensor | None,
     ) -> float:
         """The loss over ``targets`` rows of ``ws``, without noise (the selection's measure)."""
         with torch.no_grad():
             total, n = 0.0, 0
             for a in range(0, targets.numel(), 8192):
                 rows = targets[a : a + 8192]
-                loss = loss_of(ws.batch(rows), rows, z[rows], dH, fwd)
+                loss = loss_of(ws.batch(rows), rows, z[rows], dH, fwd, h_nom_rows, None)
                 total, n = total + float(loss) * rows.numel(), n + rows.numel()
         return total / n
 
     def val_loss() -> float:
-        return fit_of(val, z_val, dH_val, val.targets, fwd_val)
+        return fit_of(val, z_val, dH_val, val.targets, fwd_val, h_nom_val)
 
     # ~8k fixed training windows: the training fit beside the validation one tells
     # underfitting (both high) from a failure to generalise to unseen payloads (val only)
@@ -283,7 +334,7 @@ def main() -> None:
             rows = perm[a : a + args.batch]
             b = augment(train.batch(rows, measured), gen)
             opt.zero_grad(set_to_none=True)
-            loss_of(b, rows, z_train[rows], dH_train, fwd_train).backward()
+            loss_of(b, rows, z_train[rows], dH_train, fwd_train, h_nom_train, aug_var).backward()
             opt.step()
         loss = val_loss()
         if loss < best:
@@ -291,11 +342,11 @@ def main() -> None:
         if (epoch + 1) % 10 == 0 or epoch == 0:
             console.print(
                 f"epoch {epoch + 1}: train fit "
-                f"{fit_of(train, z_train, dH_train, train_probe, fwd_train):.4f}"
+                f"{fit_of(train, z_train, dH_train, train_probe, fwd_train, h_nom_train):.4f}"
                 f", val fit {loss:.4f} (best {best:.4f} at {best_epoch})"
             )
     delan.load_state_dict(best_state)
-    train_fit = fit_of(train, z_train, dH_train, train_probe, fwd_train)
+    train_fit = fit_of(train, z_train, dH_train, train_probe, fwd_train, h_nom_train)
     minutes = (time.perf_counter() - t0) / 60
 
     states = sample_val_states(args.probe, mc.n_history, samples=args.samples)

@@ -170,6 +170,14 @@ class NominalModel:
             out[i] = pin.rnea(self.model, self.data, q[i], qd[i], qdd[i])
         return out
 
+    def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`mass_matrix` at (B, nq) configurations, (B, nq, nq) [kg·m²]."""
+        q = np.asarray(q, dtype=float)
+        out = np.empty((q.shape[0], self.nq, self.nq))
+        for i in range(q.shape[0]):
+            out[i] = self.mass_matrix(q[i])
+        return out
+
     def gravity_batch(self, q: np.ndarray) -> np.ndarray:
         out = np.empty_like(np.asarray(q, dtype=float))
         for i in range(out.shape[0]):

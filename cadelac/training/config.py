@@ -137,6 +137,22 @@ class TrainConfig:
             1–3's share falls back towards the free context's once the term is gone, the
             wrist's and joint 4's less so, and the fit, chirp and the share trade as at a
             constant κ; no setting met the inertia goal.
+        accel_noise_correction: subtract from the fit the share the acceleration's noise is
+            expected to add (:func:`cadelac.training.objective.accel_noise_correction`), in
+            training and validation. The dataset's ``qdd`` is the forward difference of the
+            measured velocity; its noise is in the DeLaN's input and, through
+            ``RNEA_nom(q, qd, qdd)``, in the target, and least squares answers it by
+            shrinking the learned inertia towards ``-H_nom``: by ``H_nom,ii var(n) /
+            var(qdd)``, of the order of the payload's own inertia on joints 1, 2 and 4
+            (``bench/bench_accel_bias.py``; README, "The acceleration's noise"). The
+            correction, exact in expectation because the inverse dynamics is linear in
+            ``qdd``, covers the data's noise (``accel_noise_var``) and the augmentation's
+            ``noise.var_qdd``. False (the paper's plain least squares) by default.
+        accel_noise_var: the variance of the noise in the dataset's ``qdd`` per joint
+            [rad²/s⁴], one value per joint; empty (the default) takes it from the
+            collection's recorded velocity noise, ``2 σ_qd² / dt²``
+            (:func:`cadelac.training.data.accel_noise_variance`). Only read with
+            ``accel_noise_correction``.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -159,6 +175,8 @@ class TrainConfig:
     accel_pairing: str = "sample"
     context_supervision: float = bounded(0.0, ge=0.0, le=1e6)
     context_supervision_epochs: int = bounded(0, ge=0, le=MAX_EPOCHS)
+    accel_noise_correction: bool = False
+    accel_noise_var: tuple[float, ...] = bounded((), ge=0.0, le=1e6)
     compile: str = "auto"
 
     def __post_init__(self) -> None:
@@ -181,11 +199,22 @@ class TrainConfig:
             )
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")
+        if self.accel_noise_var and len(self.accel_noise_var) != self.model.nq:
+            raise ConfigError(
+                f"accel_noise_var needs one value per joint ({self.model.nq}), got "
+                f"{len(self.accel_noise_var)}: {list(self.accel_noise_var)}"
+            )
+        if self.accel_noise_var and not self.accel_noise_correction:
+            raise ConfigError(
+                "accel_noise_var is the variance the acceleration noise correction subtracts; "
+                "set accel_noise_correction: true with it"
+            )
         self.noise.check_joints(self.model.nq)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["model"] = self.model.to_dict()
+        d["accel_noise_var"] = list(self.accel_noise_var)
         d["noise"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["noise"].items()}
         return d
 

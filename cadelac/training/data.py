@@ -55,6 +55,9 @@ class WindowBatch:
     tau_res: Tensor  # (B, nq) [N·m], the target
     # (B, 4) the standardised payload point mass, where the set carries it (context_supervision)
     context_target: Tensor | None = None
+    # (B, nq, nq) [kg·m²] the nominal inertia at the DeLaN's rows, where the set carries it
+    # (accel_noise_correction)
+    h_nom: Tensor | None = None
 
 
 class WindowSet:
@@ -71,6 +74,8 @@ class WindowSet:
             docstring); default ``features``.
         context_target: (N, 4) each row's standardised payload point mass (module
             docstring), or None.
+        h_nom: (N, nq, nq) the nominal inertia ``H_nom(q)`` [kg·m²] at each row's DeLaN
+            state (:attr:`dynamics_rows`), or None.
     """
 
     def __init__(
@@ -82,10 +87,12 @@ class WindowSet:
         starts: Tensor | None = None,
         state: Tensor | None = None,
         context_target: Tensor | None = None,
+        h_nom: Tensor | None = None,
     ) -> None:
         self.features, self.qdd, self.targets = features, qdd, targets
         self.state = state
         self.context_target = context_target
+        self.h_nom = h_nom
         self.n_history = n_history
         self.nq = qdd.shape[1]
         self.starts = (
@@ -106,6 +113,7 @@ class WindowSet:
             self.starts.to(device),
             None if self.state is None else self.state.to(device),
             None if self.context_target is None else self.context_target.to(device),
+            None if self.h_nom is None else self.h_nom.to(device),
         )
 
     @property
@@ -123,6 +131,7 @@ class WindowSet:
             self.starts,
             self.state,
             self.context_target,
+            self.h_nom,
         )
 
     def max_lead(self, rows: Tensor) -> Tensor:
@@ -171,6 +180,7 @@ class WindowSet:
             self.qdd.index_select(0, rows),
             self.dynamics_rows[:, 2 * nq :].index_select(0, rows),
             None if self.context_target is None else self.context_target.index_select(0, rows),
+            None if self.h_nom is None else self.h_nom.index_select(0, rows),
         )
 
     def history_statistics(self) -> tuple[Tensor, Tensor]:
@@ -230,6 +240,28 @@ def _windows(
     )
 
 
+def accel_noise_variance(path: str | os.PathLike[str], nq: int) -> np.ndarray:
+    """The variance of the noise in a dataset's ``qdd`` per joint (nq,) [rad²/s⁴].
+
+    ``qdd_k = (qd_{k+1} - qd_k) / dt`` of a velocity measured with white noise of standard
+    deviation ``σ`` carries ``(e_{k+1} - e_k) / dt``, of variance ``2 σ² / dt²``; ``σ`` is the
+    collection's recorded ``sim.qd_noise_std`` (a world's default is resolved into it).
+
+    Raises:
+        DatasetError: the dataset records no velocity noise (not a simulated collection).
+    """
+    with open_dataset(path) as ds:
+        attrs = ds.attrs
+    sim = attrs.config.get("sim") if isinstance(attrs.config, dict) else None
+    sigma = sim.get("qd_noise_std") if isinstance(sim, dict) else None
+    if not isinstance(sigma, int | float) or not np.isfinite(sigma) or sigma < 0:
+        raise DatasetError(
+            f"{path}: records no velocity sensor noise (sim.qd_noise_std); the acceleration "
+            "noise correction needs a simulated collection, or set accel_noise_var"
+        )
+    return np.full(nq, 2.0 * float(sigma) ** 2 / attrs.dt**2)
+
+
 def step_mean_state(
     q: np.ndarray, qd: np.ndarray, offsets: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -255,13 +287,16 @@ def load_training_data(
     n_history: int,
     accel_pairing: str = "sample",
     payload_context: bool = False,
+    nominal_inertia: bool = False,
 ) -> TrainingData:
     """Read the train/val windows of a collected dataset and check it fits the model.
 
     ``accel_pairing="midpoint"`` fits the DeLaN at each step's mean state (module docstring),
     with the residual against the nominal model of the dataset's robot and world.
     ``payload_context`` gives every row its standardised payload point mass (module
-    docstring), both splits with the training split's statistics.
+    docstring), both splits with the training split's statistics. ``nominal_inertia`` gives
+    every row the nominal model's ``H_nom(q)`` at its DeLaN state (``WindowSet.h_nom``, for
+    :attr:`~cadelac.training.config.TrainConfig.accel_noise_correction`).
 
     Every array is checked for NaN/inf and ``t`` for increasing time stamps within each
     episode first (:meth:`~cadelac.io.reader.Dataset.check_values`, one blockwise pass over
@@ -300,11 +335,17 @@ def load_training_data(
         raise DatasetError(f"{path}: no validation environments; collect with a val fraction > 0")
     nominal = (
         NominalModel.for_world(get_robot(attrs.robot), attrs.world)
-        if accel_pairing == "midpoint"
+        if accel_pairing == "midpoint" or nominal_inertia
         else None
     )
-    train = _windows(path, "train", n_history, nominal, payload_context)
-    val = _windows(path, "val", n_history, nominal, payload_context)
+    midpoint = nominal if accel_pairing == "midpoint" else None
+    train = _windows(path, "train", n_history, midpoint, payload_context)
+    val = _windows(path, "val", n_history, midpoint, payload_context)
+    if nominal_inertia:
+        assert nominal is not None
+        for ws in (train, val):
+            q = ws.dynamics_rows[:, :nq].double().numpy()
+            ws.h_nom = torch.from_numpy(nominal.mass_matrix_batch(q).astype(np.float32))
     for name, ws in (("train", train), ("val", val)):
         if len(ws) == 0:
             raise DatasetError(

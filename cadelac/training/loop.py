@@ -49,11 +49,17 @@ from cadelac.io.payload_context import STANDARDISATION_KEY
 from cadelac.io.rundir import TRAIN_RESULTS_FILE, RunDir, diff_configs, is_untrained
 from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
-from cadelac.training.data import TrainingData, WindowSet, load_training_data
+from cadelac.training.data import (
+    TrainingData,
+    WindowSet,
+    accel_noise_variance,
+    load_training_data,
+)
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import (
     TRAIN_TERMS,
     Objective,
+    accel_noise_correction,
     context_supervision_term,
     should_compile,
 )
@@ -149,17 +155,35 @@ def stream_seed(seed: int, epoch: int, batch: int = -1) -> int:
 
 
 @torch.no_grad()
-def evaluate(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> tuple[float, Tensor]:
-    """Normalised loss and per-joint RMSE (nq,) [N·m] over all windows, without noise."""
+def evaluate(
+    model: ContextualDeLaN,
+    windows: WindowSet,
+    batch_size: int,
+    accel_var: Tensor | None = None,
+) -> tuple[float, Tensor]:
+    """Normalised loss and per-joint RMSE (nq,) [N·m] over all windows, without noise.
+
+    With ``accel_var`` (and the windows' ``h_nom``) the loss is the fit corrected for the
+    data's acceleration noise, as training's
+    (:func:`~cadelac.training.objective.accel_noise_correction`); the RMSE is the raw one.
+    """
     model.eval()
     sq = torch.zeros(windows.nq, dtype=torch.float64, device=windows.targets.device)
+    correction = 0.0
     for a in range(0, len(windows), batch_size):
         b = windows.batch(windows.targets[a : a + batch_size])
-        err = model(b.history, b.q, b.qd, b.qdd) - b.tau_res
-        sq += err.double().square().sum(0)
+        z = model.encode(b.history)
+        if accel_var is not None and b.h_nom is not None:
+            tau, H = model.delan.inverse_dynamics_and_inertia(b.q, b.qd, b.qdd, z)
+            share = accel_noise_correction(H, b.h_nom, accel_var, None, model.tau_res_scale)
+            correction += float(share) * b.q.shape[0]
+        else:
+            tau = model.delan(b.q, b.qd, b.qdd, z)
+        sq += (tau - b.tau_res).double().square().sum(0)
     model.train()
-    mse = sq / max(len(windows), 1)
-    loss = float((mse / model.tau_res_scale.double().square()).mean())
+    n = max(len(windows), 1)
+    mse = sq / n
+    loss = float((mse / model.tau_res_scale.double().square()).mean()) - correction / n
     return loss, mse.sqrt().cpu()
 
 
@@ -344,8 +368,11 @@ def _train(
         mc.n_history,
         config.accel_pairing,
         payload_context=config.context_supervision > 0.0,
+        nominal_inertia=config.accel_noise_correction,
     )
     data_attrs = validate_dataset(data_path)
+    # before the run directory is touched: a dataset without its sensor noise is refused here
+    accel_var, aug_var = _accel_noise_variances(config, data_path, device)
     extra = {
         "dataset": str(Path(data_path).resolve()),
         "dataset_fingerprint": dataset_fingerprint(data_path),
@@ -451,6 +478,9 @@ def _train(
                     None if self_motion is None else self_motion[0].index_select(0, rows),
                     None if self_motion is None else self_motion[1].index_select(0, rows),
                     config.self_motion_penalty,
+                    batch.h_nom,
+                    accel_var,
+                    aug_var,
                 )
                 terms = torch.cat(
                     (
@@ -503,7 +533,7 @@ def _train(
                     )
             train_seconds = time.perf_counter() - t0
             rates.append(samples / max(train_seconds, 1e-9))
-            val_loss, val_rmse = evaluate(model, val_set, config.val_batch_size)
+            val_loss, val_rmse = evaluate(model, val_set, config.val_batch_size, accel_var)
             is_best = val_loss < best[0]
             if is_best:
                 best = (val_loss, epoch + 1)
@@ -556,6 +586,29 @@ def _kept_checkpoint(rd: RunDir) -> str:
     if last.exists():
         return f"the last checkpoint saved before is kept ({last})"
     return f"no checkpoint had been saved yet, {rd.path} holds no trained weights"
+
+
+def _accel_noise_variances(
+    config: TrainConfig, data_path: str | os.PathLike[str], device: torch.device
+) -> tuple[Tensor | None, Tensor | None]:
+    """The variances :attr:`TrainConfig.accel_noise_correction` subtracts, each (nq,)
+    [rad²/s⁴] or None: the data's acceleration noise (:attr:`TrainConfig.accel_noise_var`, or
+    the collection's recorded sensor noise) and the augmentation's ``noise.var_qdd`` (None
+    with the augmentation off); both None without the correction."""
+    if not config.accel_noise_correction:
+        return None, None
+    var = (
+        np.asarray(config.accel_noise_var, dtype=np.float64)
+        if config.accel_noise_var
+        else accel_noise_variance(data_path, config.model.nq)
+    )
+    accel_var = torch.tensor(var, dtype=torch.float32, device=device)
+    aug_var = (
+        torch.tensor(config.noise.var_qdd, dtype=torch.float32, device=device)
+        if config.noise.enabled
+        else None
+    )
+    return accel_var, aug_var
 
 
 def _nominal_inertia_scale(

@@ -1,8 +1,20 @@
 """The training objective: residual-torque fit plus the two inertia priors, in one pass.
 
     loss = mean_{b,j} ((tau~_bj - tau_res_bj) / s_j)²                      fit
+         - mean_{b,j} sum_k ((H~ + H_nom)_bjk² v_k + H~_bjk² a_k) / s_j²      noise correction
          + λ mean_b sum_i (H~_ii / h_i)²                                    inertia prior
          + μ mean_b (n_bᵀ H~ n_b / h_n,b)²                                  self-motion prior
+
+The noise correction (off unless given; :func:`accel_noise_correction`) removes the
+errors-in-variables pull of a noisy acceleration on the learned inertia: ``qdd`` is the
+finite difference of the measured velocity, ``qdd + n`` with ``var(n_k) = v_k``, and it enters
+both the DeLaN's input and, through ``tau_nom = RNEA_nom(q, qd, qdd + n)``, the target. The fit's
+residual then carries ``(H~ + H_nom) n`` (and ``H~ m`` for the augmentation's ``m``, ``var(m_k) =
+a_k``), whose expected square the least-squares fit lowers by shrinking ``H~`` towards
+``-H_nom``. Subtracting that expectation, known in closed form because the inverse dynamics is
+linear in ``qdd``, leaves a loss whose expectation is the noise-free fit (the corrected score
+of measurement-error regression; Nakamura 1990, Stefanski 1989). ``fit`` in the logged terms is
+the corrected fit.
 
 ``tau~`` and ``H~`` come from one evaluation of the inertia network (the factor L and its
 q-Jacobian are shared). Everything after the encoder is a fixed graph of small tensors, which
@@ -49,6 +61,27 @@ def context_supervision_term(z: Tensor, target: Tensor | None, weight: float) ->
     return weight * (z[:, : target.shape[1]] - target).square().sum(-1).mean()
 
 
+def accel_noise_correction(
+    H: Tensor, h_nom: Tensor, accel_var: Tensor, aug_var: Tensor | None, scale: Tensor
+) -> Tensor:
+    """``mean_{b,j} sum_k ((H~ + H_nom)_bjk² v_k + H~_bjk² a_k) / s_j²`` (a scalar): the expected
+    share of the normalised fit that the acceleration's noise adds (module docstring).
+
+    Args:
+        H: the learned residual inertia ``H~`` (B, nq, nq) [kg·m²].
+        h_nom: the nominal inertia ``H_nom`` at the same rows (B, nq, nq) [kg·m²].
+        accel_var: ``v``, the variance of the data's acceleration noise per joint (nq,)
+            [rad²/s⁴]; it is in the input and the target.
+        aug_var: ``a``, the variance of the augmentation's acceleration noise (nq,), which is in
+            the input only, or None.
+        scale: the per-joint residual scale ``s`` (nq,) [N·m].
+    """
+    per_row = ((H + h_nom).square() * accel_var).sum(-1)
+    if aug_var is not None:
+        per_row = per_row + (H.square() * aug_var).sum(-1)
+    return (per_row / scale.square()).mean()
+
+
 def objective_terms(
     delan: ResidualDeLaN,
     q: Tensor,
@@ -62,6 +95,9 @@ def objective_terms(
     n_dir: Tensor | None,
     h_n: Tensor | None,
     self_motion_penalty: float,
+    h_nom: Tensor | None = None,
+    accel_var: Tensor | None = None,
+    aug_var: Tensor | None = None,
 ) -> Tensor:
     """The weighted terms of the loss of one batch, (3,) in :data:`LOSS_TERMS` order: the
     fit, ``λ`` times the inertia prior and ``μ`` times the self-motion prior (a prior that is
@@ -73,9 +109,14 @@ def objective_terms(
         inertia_scale: nominal inertia diagonal h (nq,) [kg·m²], or None (no inertia prior).
         n_dir, h_n: self-motion direction (B, nq) and nominal inertia along it (B,)
             [kg·m²], or None (no self-motion prior).
+        h_nom, accel_var, aug_var: the nominal inertia at the rows (B, nq, nq) and the
+            acceleration noise's variances of :func:`accel_noise_correction`; without
+            ``h_nom`` and ``accel_var`` the fit is not corrected.
     """
     tau, H = delan.inverse_dynamics_and_inertia(q, qd, qdd, z)
     fit = ((tau - tau_res) / scale).square().mean()
+    if h_nom is not None and accel_var is not None:
+        fit = fit - accel_noise_correction(H, h_nom, accel_var, aug_var, scale)
     zero = torch.zeros((), dtype=fit.dtype, device=fit.device)
     inertia, along_term = zero, zero
     if inertia_scale is not None and inertia_penalty > 0.0:
@@ -100,6 +141,9 @@ def objective(
     n_dir: Tensor | None,
     h_n: Tensor | None,
     self_motion_penalty: float,
+    h_nom: Tensor | None = None,
+    accel_var: Tensor | None = None,
+    aug_var: Tensor | None = None,
 ) -> Tensor:
     """The scalar training loss (see the module docstring) of one batch: the sum of
     :func:`objective_terms` (same arguments)."""
@@ -116,6 +160,9 @@ def objective(
         n_dir,
         h_n,
         self_motion_penalty,
+        h_nom,
+        accel_var,
+        aug_var,
     ).sum()
 
 

@@ -232,6 +232,78 @@ def test_the_midpoint_pairing_trains_another_model_and_sample_is_the_paper_loss(
         _cfg(accel_pairing="centre")
 
 
+def test_nominal_inertia_rows_are_the_mass_matrix_at_the_delans_state(
+    dataset: Path, panda_nominal: NominalModel
+) -> None:
+    for pairing in ("sample", "midpoint"):
+        ws = load_training_data(
+            dataset, nq=7, n_history=5, accel_pairing=pairing, nominal_inertia=True
+        ).val
+        rows = ws.targets[::7]
+        b = ws.batch(rows)
+        assert b.h_nom is not None
+        want = panda_nominal.mass_matrix_batch(b.q.double().numpy())
+        np.testing.assert_allclose(b.h_nom.double().numpy(), want, rtol=1e-5, atol=1e-6)
+    assert load_training_data(dataset, nq=7, n_history=5).train.h_nom is None
+
+
+def test_the_acceleration_noise_correction_trains_and_validates_the_corrected_fit(
+    dataset: Path, tmp_path: Path
+) -> None:
+    from cadelac.training.loop import evaluate
+    from cadelac.training.objective import accel_noise_correction
+
+    var = [0.2] * 7
+    train(dataset, tmp_path / "paper", _cfg())
+    train(dataset, tmp_path / "eiv", _cfg(accel_noise_correction=True, accel_noise_var=var))
+    assert not _same(_weights(tmp_path / "paper"), _weights(tmp_path / "eiv"))
+    # the logged validation loss is the raw normalised fit minus the noise's expected share
+    model = load_model(tmp_path / "eiv", "last").eval()
+    val = load_training_data(dataset, nq=7, n_history=5, nominal_inertia=True).val
+    b = val.batch(val.targets)
+    with torch.no_grad():
+        z = model.encode(b.history)
+        tau, H = model.delan.inverse_dynamics_and_inertia(b.q, b.qd, b.qdd, z)
+        s = model.tau_res_scale
+        raw = float(((tau - b.tau_res) / s).square().mean())
+        share = float(accel_noise_correction(H, b.h_nom, torch.tensor(var), None, s))
+    last = list(csv.DictReader((tmp_path / "eiv" / "metrics.csv").open()))[-1]
+    assert share > 0.0
+    assert float(last["val_loss"]) == pytest.approx(raw - share, rel=1e-4)
+    loss, _ = evaluate(model, val, 8192, torch.tensor(var))
+    assert loss == pytest.approx(raw - share, rel=1e-4)
+
+
+def test_the_noise_correction_reads_the_collections_sensor_noise_or_refuses(
+    dataset: Path, tmp_path: Path, panda_nominal: NominalModel
+) -> None:
+    from cadelac.training.data import accel_noise_variance
+
+    # the fixture records no collection config: refused before the run directory is written
+    with pytest.raises(DatasetError, match="qd_noise_std"):
+        train(dataset, tmp_path / "refused", _cfg(accel_noise_correction=True))
+    assert not (tmp_path / "refused").exists()
+    noisy = tmp_path / "noisy.h5"
+    attrs = DatasetAttrs(
+        robot="panda",
+        dt=0.02,
+        joint_names=panda_nominal.spec.joint_names,
+        config={"sim": {"qd_noise_std": 0.005, "world": "realistic"}},
+        seed=0,
+    )
+    b = DatasetBuilder(noisy, attrs)
+    b.write_env(0, [_episode(panda_nominal, 0, 0, Payload())])
+    b.write_env(1, [_episode(panda_nominal, 1, 0, Payload(1.0, (0.0, 0.0, 0.05)))])
+    b.finalize([0], [1])
+    np.testing.assert_allclose(accel_noise_variance(noisy, 7), [2 * 0.005**2 / 0.02**2] * 7)
+    with pytest.raises(ConfigError, match="one value per joint"):
+        _cfg(accel_noise_correction=True, accel_noise_var=[0.1] * 6)
+    with pytest.raises(ConfigError, match="accel_noise_correction"):
+        _cfg(accel_noise_var=[0.1] * 7)
+    with pytest.raises(ConfigError):
+        _cfg(accel_noise_correction=True, accel_noise_var=[-0.1] * 7)
+
+
 def test_a_run_stored_before_a_config_key_existed_still_resumes(
     dataset: Path, tmp_path: Path
 ) -> None:
