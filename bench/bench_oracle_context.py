@@ -42,6 +42,12 @@ noise's expected share of it (:func:`cadelac.training.objective.accel_noise_corr
 ``cadelac train --set accel_noise_correction=true`` does): the data's ``2 σ_qd² / dt²`` from the
 collection's recorded sensor noise, and the augmentation's ``var_qdd`` unless ``--no-noise``.
 
+``--z-noise`` trains with the context off the truth by Gaussian offsets of the given standard
+deviations (standardised units, one draw per episode and epoch), the size of a jointly trained
+encoder's error (its ``val_context_rmse``); the probe is measured with the exact payload. It tells
+whether an imperfect context at training time, an errors-in-variables regression on ``z``, is
+what flattens ``H~``'s dependence on the payload.
+
 ``--forward`` fits the forward dynamics instead of the residual torque:
 ``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
 ``qdd``, each joint scaled by its standard deviation (:func:`forward_rows`). The commanded
@@ -190,6 +196,15 @@ def main() -> None:
         "(cadelac.training.objective.accel_noise_correction; the data's variance from its "
         "recorded sensor noise, and the augmentation's where it is on)",
     )
+    ap.add_argument(
+        "--z-noise",
+        type=float,
+        nargs=4,
+        metavar=("M", "MCX", "MCY", "MCZ"),
+        help="train with the context off by this many standard deviations (per entry, one "
+        "Gaussian draw per episode and epoch), as a jointly trained encoder's estimate is; the "
+        "measurement keeps the exact payload",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -199,6 +214,9 @@ def main() -> None:
         ap.error("--epochs and --batch must be >= 1 and --lr a positive number")
     if args.accel_noise_correction and (args.forward or args.supervised or args.accel == "true"):
         ap.error("--accel-noise-correction corrects the residual-torque fit of a measured qdd")
+    if args.z_noise is not None and not all(math.isfinite(x) and x >= 0 for x in args.z_noise):
+        ap.error("--z-noise takes four finite standard deviations >= 0")
+    z_noise = None if args.z_noise is None else torch.tensor(args.z_noise)
     if args.forward and (args.supervised or not args.no_noise):
         ap.error(
             "--forward needs --no-noise (its rows hold the measured state) and not --supervised"
@@ -330,11 +348,16 @@ def main() -> None:
     for epoch in range(args.epochs):
         perm = train.targets[torch.randperm(len(train), generator=gen)]
         measured = augment.noisy_features(train.features, gen)
+        z_epoch = z_train
+        if z_noise is not None:  # one offset per episode (rows share their episode's start)
+            episode = torch.unique(train.starts, return_inverse=True)[1]
+            offsets = torch.randn(int(episode.max()) + 1, 4, generator=gen) * z_noise
+            z_epoch = z_train + offsets[episode]
         for a in range(0, perm.numel(), args.batch):
             rows = perm[a : a + args.batch]
             b = augment(train.batch(rows, measured), gen)
             opt.zero_grad(set_to_none=True)
-            loss_of(b, rows, z_train[rows], dH_train, fwd_train, h_nom_train, aug_var).backward()
+            loss_of(b, rows, z_epoch[rows], dH_train, fwd_train, h_nom_train, aug_var).backward()
             opt.step()
         loss = val_loss()
         if loss < best:
@@ -405,6 +428,8 @@ def main() -> None:
             "supervised": args.supervised,
             "accel": args.accel,
             "forward": args.forward,
+            "accel_noise_correction": args.accel_noise_correction,
+            "z_noise": args.z_noise,
             "best_epoch": best_epoch,
             "best_val_fit": best,
             "train_fit": train_fit,
