@@ -151,7 +151,7 @@ def forward_rows(nominal: NominalModel, ws: WindowSet) -> tuple[Tensor, Tensor]:
     qdd = ws.qdd.double().numpy()
     tau = res + nominal.rnea_batch(q, qd, qdd)
     net = tau - nominal.rnea_batch(q, qd, np.zeros_like(qdd))
-    H = np.stack([nominal.mass_matrix(qk) for qk in q]).astype(np.float32)
+    H = nominal.mass_matrix_batch(q).astype(np.float32)
     return torch.from_numpy(H), torch.from_numpy(net.astype(np.float32))
 
 
@@ -342,6 +342,8 @@ def main() -> None:
     # underfitting (both high) from a failure to generalise to unseen payloads (val only)
     train_probe = train.targets[:: max(1, len(train) // 8192)]
 
+    # each row's episode index (rows share their episode's start), for --z-noise's offsets
+    episode = torch.unique(train.starts, return_inverse=True)[1] if z_noise is not None else None
     best, best_epoch, best_state = math.inf, 0, copy.deepcopy(delan.state_dict())
     gen = torch.Generator().manual_seed(args.seed)
     t0 = time.perf_counter()
@@ -349,8 +351,7 @@ def main() -> None:
         perm = train.targets[torch.randperm(len(train), generator=gen)]
         measured = augment.noisy_features(train.features, gen)
         z_epoch = z_train
-        if z_noise is not None:  # one offset per episode (rows share their episode's start)
-            episode = torch.unique(train.starts, return_inverse=True)[1]
+        if z_noise is not None and episode is not None:  # one offset per episode
             offsets = torch.randn(int(episode.max()) + 1, 4, generator=gen) * z_noise
             z_epoch = z_train + offsets[episode]
         for a in range(0, perm.numel(), args.batch):
