@@ -48,6 +48,16 @@ encoder's error (its ``val_context_rmse``); the probe is measured with the exact
 whether an imperfect context at training time, an errors-in-variables regression on ``z``, is
 what flattens ``H~``'s dependence on the payload.
 
+``--z-from RUN`` trains on a jointly trained run's own context instead of the truth: the run's
+encoder, frozen, gives ``z`` on every training and validation window (from the clean history),
+and a fresh residual DeLaN with the run's context size is fitted on it (a two-stage schedule's
+second stage). The share is then measured through that encoder on the probe's histories, and
+with the taught entries given the true payload where the run was taught it
+(``context_supervision``). A share near the jointly trained run's says the encoder's actual
+estimate (its error correlated with the state and the residual, which ``--z-noise``'s
+independent offsets are not) is where the inertia is lost; a share near the oracle's says the
+joint optimisation is.
+
 ``--forward`` fits the forward dynamics instead of the residual torque:
 ``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
 ``qdd``, each joint scaled by its standard deviation (:func:`forward_rows`). The commanded
@@ -73,6 +83,7 @@ from torch import Tensor
 
 from cadelac.dynamics.model import ContextualDeLaN, ModelConfig
 from cadelac.dynamics.runtime import MODEL_KEY
+from cadelac.errors import ConfigError
 from cadelac.evaluate.inertia import (
     inertia_stats,
     measure_inertia,
@@ -80,6 +91,7 @@ from cadelac.evaluate.inertia import (
     sample_val_states,
 )
 from cadelac.io import open_dataset
+from cadelac.io.payload_context import PayloadStandardisation
 from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, get_robot
 from cadelac.training.config import NoiseConfig
@@ -127,6 +139,17 @@ def accel_rows(
 
 def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tensor:
     return torch.from_numpy(((descriptor - mean) / std).astype(np.float32))
+
+
+def encoder_z(model: ContextualDeLaN, ws: WindowSet, batch: int = 8192) -> Tensor:
+    """The frozen encoder's context (N, nz) at every row of ``ws``, from the clean history
+    ending before it; rows without a full history (never a target) stay zero."""
+    z = torch.zeros(ws.features.shape[0], model.config.nz)
+    with torch.no_grad():
+        for a in range(0, len(ws), batch):
+            rows = ws.targets[a : a + batch]
+            z[rows] = model.encode(ws.batch(rows).history)
+    return z
 
 
 def rows_delta_h(nominal: NominalModel, q: np.ndarray, descriptor: np.ndarray) -> Tensor:
@@ -205,6 +228,12 @@ def main() -> None:
         "Gaussian draw per episode and epoch), as a jointly trained encoder's estimate is; the "
         "measurement keeps the exact payload",
     )
+    ap.add_argument(
+        "--z-from",
+        metavar="RUN",
+        help="train on this jointly trained run's frozen encoder's context instead of the truth "
+        "(the DeLaN gets the run's context size); measured through the same encoder",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -217,6 +246,10 @@ def main() -> None:
     if args.z_noise is not None and not all(math.isfinite(x) and x >= 0 for x in args.z_noise):
         ap.error("--z-noise takes four finite standard deviations >= 0")
     z_noise = None if args.z_noise is None else torch.tensor(args.z_noise)
+    if args.z_from is not None and (args.z_noise is not None or args.supervised):
+        ap.error("--z-from trains on the run's context: not with --z-noise or --supervised")
+    if args.z_from is not None and args.run is not None and args.run != args.z_from:
+        ap.error("--z-from compares with its own run; leave --run out")
     if args.forward and (args.supervised or not args.no_noise):
         ap.error(
             "--forward needs --no-noise (its rows hold the measured state) and not --supervised"
@@ -227,22 +260,35 @@ def main() -> None:
     with open_dataset(args.data) as ds:
         robot, world = ds.attrs.robot, ds.attrs.world
     spec = get_robot(robot)
+    source = None  # the run whose frozen encoder gives the context (--z-from)
+    if args.z_from is not None:
+        args.run = args.z_from
+        state = RunDir.open(args.z_from).load_checkpoint("best")  # weights_only=True inside
+        source = ContextualDeLaN.from_payload(state[MODEL_KEY]).eval()
     mc = ModelConfig(
         nq=spec.nq,
-        nz=4,
+        nz=4 if source is None else source.config.nz,
         hidden=tuple(args.hidden),
         eps=args.eps,
         friction="viscous_coulomb" if args.friction else "none",
     )
     data = load_training_data(args.data, mc.nq, mc.n_history)
     nominal = NominalModel.for_world(spec, world)
+    if source is not None:  # before --accel swaps the rows: the run's encoder read these
+        t_enc = time.perf_counter()
+        z_train, z_val = (encoder_z(source, ws) for ws in (data.train, data.val))
+        console.print(
+            f"context from {args.z_from}'s encoder on {len(data.train) + len(data.val)} windows "
+            f"({time.perf_counter() - t_enc:.0f} s)"
+        )
     if args.accel != "measured":  # swap in the rows and their residual before any statistics
         for ws, split in ((data.train, "train"), (data.val, "val")):
             q, qd, ws.qdd, res = accel_rows(args.data, split, nominal, args.accel)
             ws.features[:] = torch.cat([q, qd, res], 1)
     desc_train, desc_val = payload_rows(args.data, "train"), payload_rows(args.data, "val")
     mean, std = desc_train.mean(0), desc_train.std(0) + 1e-9
-    z_train, z_val = oracle_z(desc_train, mean, std), oracle_z(desc_val, mean, std)
+    if source is None:
+        z_train, z_val = oracle_z(desc_train, mean, std), oracle_z(desc_val, mean, std)
 
     torch.manual_seed(args.seed)
     model = ContextualDeLaN(mc)  # its encoder only holds the normalisation; z is the oracle
@@ -373,12 +419,27 @@ def main() -> None:
     train_fit = fit_of(train, z_train, dH_train, train_probe, fwd_train, h_nom_train)
     minutes = (time.perf_counter() - t0) / 60
 
-    states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
-    dH = payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com)
-    desc = np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
-    with torch.no_grad():
-        H = delan.mass_matrix(torch.from_numpy(states.q).float(), oracle_z(desc, mean, std))
-    oracle = inertia_stats(H.double().numpy(), dH)
+    taught = None  # --z-from: the share with the taught entries given the true payload
+    if source is None:
+        states = sample_val_states(args.probe, mc.n_history, samples=args.samples)
+        dH = payload_delta_h(nominal, states.q, states.payload_mass, states.payload_com)
+        desc = np.c_[states.payload_mass, states.payload_mass[:, None] * states.payload_com]
+        with torch.no_grad():
+            H = delan.mass_matrix(torch.from_numpy(states.q).float(), oracle_z(desc, mean, std))
+        oracle = inertia_stats(H.double().numpy(), dH)
+    else:  # the run's encoder with this DeLaN, measured as bench_inertia.py does
+        combined = copy.deepcopy(source)
+        combined.delan.load_state_dict(delan.state_dict())
+        combined = combined.to(torch.float64)
+        oracle = measure_inertia(combined, args.probe, samples=args.samples).overall
+        try:  # a run taught the payload (context_supervision) records its standardisation
+            standard = PayloadStandardisation.from_run(args.z_from)
+        except ConfigError:
+            standard = None
+        if standard is not None:
+            taught = measure_inertia(
+                combined, args.probe, samples=args.samples, payload_context=standard
+            ).overall
     joint = None
     if args.run:
         state = RunDir.open(args.run).load_checkpoint("best")  # weights_only=True inside
@@ -391,10 +452,16 @@ def main() -> None:
         table.add_column(f"j{i + 1}", justify="right")
     table.add_column("frob err", justify="right")
     table.add_row(
-        f"oracle z (epoch {best_epoch})",
+        f"{'oracle z' if source is None else 'run encoder z'} (epoch {best_epoch})",
         *(f"{x:.2f}" for x in oracle.share_median),
         f"{oracle.frob_err_median:.2f}",
     )
+    if taught is not None:
+        table.add_row(
+            "  same, true payload in z",
+            *(f"{x:.2f}" for x in taught.share_median),
+            f"{taught.frob_err_median:.2f}",
+        )
     if joint is not None:
         table.add_row(
             "encoder (--run)",
@@ -431,6 +498,8 @@ def main() -> None:
             "forward": args.forward,
             "accel_noise_correction": args.accel_noise_correction,
             "z_noise": args.z_noise,
+            "z_from": args.z_from,
+            "taught": None if taught is None else taught.to_json_dict(),
             "best_epoch": best_epoch,
             "best_val_fit": best,
             "train_fit": train_fit,

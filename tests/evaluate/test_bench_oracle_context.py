@@ -15,11 +15,16 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+import torch
 
 from cadelac.collect import CollectConfig, collect
+from cadelac.dynamics.model import ContextualDeLaN
+from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.io import open_dataset
+from cadelac.io.rundir import RunDir
 from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.sim.world import SimConfig
+from cadelac.training import load_training_data, train_from_cli
 from cadelac.training.data import FIELDS
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "bench_oracle_context.py"
@@ -166,3 +171,57 @@ def test_supervised_target_is_the_payloads_inertia(data: Path) -> None:
     np.testing.assert_allclose(dH[k], expected, atol=1e-5)
     eig = np.linalg.eigvalsh(expected)
     assert eig.min() > -1e-9 and np.sum(eig > 1e-6 * eig.max()) <= 3
+
+
+@pytest.fixture(scope="module")
+def taught_run(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A one-epoch run taught the payload (its encoder is the context ``--z-from`` reads)."""
+    run = tmp_path_factory.mktemp("taught") / "run"
+    overrides = {"threads": 1, "context_supervision": 1.0, "compile": "off"}
+    train_from_cli(data, run, preset="quick", epochs=1, config=overrides)
+    return run
+
+
+def test_encoder_z_is_the_runs_context_of_each_rows_history(data: Path, taught_run: Path) -> None:
+    """Row r's context is the frozen encoder on the n_h clean rows before r, and rows without
+    a full history stay zero."""
+    state = RunDir.open(taught_run).load_checkpoint("best")
+    model = ContextualDeLaN.from_payload(state[MODEL_KEY]).eval()
+    ws = load_training_data(data, 7, model.config.n_history).train
+    z = _script().encoder_z(model, ws, batch=97)  # batches that do not divide the rows
+    assert z.shape == (ws.features.shape[0], model.config.nz)
+    n_h = model.config.n_history
+    with torch.no_grad():
+        for r in (int(ws.targets[0]), int(ws.targets[len(ws) // 2]), int(ws.targets[-1])):
+            expected = model.encode(ws.features[r - n_h : r].unsqueeze(0))[0]
+            torch.testing.assert_close(z[r], expected, rtol=1e-5, atol=1e-6)
+    others = torch.ones(ws.features.shape[0], dtype=torch.bool)
+    others[ws.targets] = False
+    assert others.any() and bool((z[others] == 0).all())
+
+
+def test_z_from_runs_end_to_end(
+    data: Path, taught_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "zfrom.json"
+    argv = [str(SCRIPT), "--data", str(data), "--probe", str(data), "--epochs", "2"]
+    argv += ["--z-from", str(taught_run), "--samples", "20", "--json", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    _script().main()
+    result = json.loads(out.read_text())
+    for key in ("oracle", "taught", "joint"):  # through the encoder, with the truth, the run's
+        shares = result[key]["share_median"]
+        assert len(shares) == 7 and all(s is not None and np.isfinite(s) for s in shares)
+    assert result["z_from"] == str(taught_run) and result["run"] == str(taught_run)
+    # the fresh DeLaN is not the run's own: its share differs from the jointly trained one
+    assert result["oracle"]["share_median"] != result["joint"]["share_median"]
+
+
+def test_z_from_refuses_z_noise(
+    data: Path, taught_run: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    argv = [str(SCRIPT), "--data", str(data), "--probe", str(data), "--z-from", str(taught_run)]
+    monkeypatch.setattr(sys, "argv", [*argv, "--z-noise", "0.1", "0.1", "0.1", "0.1"])
+    with pytest.raises(SystemExit) as err:
+        _script().main()
+    assert err.value.code == 2
