@@ -153,6 +153,21 @@ class TrainConfig:
             collection's recorded velocity noise, ``2 σ_qd² / dt²``
             (:func:`cadelac.training.data.accel_noise_variance`). Only read with
             ``accel_noise_correction``.
+        encoder_from: a run directory whose best checkpoint's history encoder (its weights and
+            its input normalisation) starts this run's encoder; empty (the default): a fresh
+            encoder, as the paper. The encoder's sizes (``model.nz``, ``n_history``,
+            ``lstm_hidden``, ``lstm_layers``) and the run's robot and world must match. With
+            :attr:`freeze_encoder` it is the second stage of a two-stage schedule: a context
+            learned first (e.g. taught the payload, ``context_supervision``), then a fresh
+            residual DeLaN fitted on it; without, a warm start of the encoder.
+        freeze_encoder: keep the encoder from :attr:`encoder_from` fixed and train only the
+            residual DeLaN (Adam over its parameters; the context is computed without a
+            graph). Why it exists: jointly trained, the encoder and the DeLaN share what the
+            residual torque asks of them, and the learned inertia is where the DeLaN lets the
+            context carry it instead (``bench/bench_oracle_context.py --z-from``; README,
+            "Teaching the encoder the payload"). False by default. Needs
+            :attr:`encoder_from`; refused with ``context_supervision`` (nothing would reach
+            the encoder).
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -177,6 +192,8 @@ class TrainConfig:
     context_supervision_epochs: int = bounded(0, ge=0, le=MAX_EPOCHS)
     accel_noise_correction: bool = False
     accel_noise_var: tuple[float, ...] = bounded((), ge=0.0, le=1e6)
+    encoder_from: str = ""
+    freeze_encoder: bool = False
     compile: str = "auto"
 
     def __post_init__(self) -> None:
@@ -208,6 +225,16 @@ class TrainConfig:
             raise ConfigError(
                 "accel_noise_var is the variance the acceleration noise correction subtracts; "
                 "set accel_noise_correction: true with it"
+            )
+        if self.freeze_encoder and not self.encoder_from:
+            raise ConfigError(
+                "freeze_encoder keeps a trained encoder fixed; name the run it comes from with "
+                "encoder_from"
+            )
+        if self.freeze_encoder and self.context_supervision > 0.0:
+            raise ConfigError(
+                "context_supervision teaches the encoder, which freeze_encoder keeps fixed; "
+                "set context_supervision: 0 (the taught entries come from encoder_from's run)"
             )
         self.noise.check_joints(self.model.nq)
 

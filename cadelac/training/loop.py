@@ -45,7 +45,7 @@ from cadelac.dynamics.runtime import MODEL_KEY
 from cadelac.errors import CadelacError, ConfigError, RunDirError
 from cadelac.io import dataset_fingerprint, validate_dataset
 from cadelac.io.atomic import atomic_path
-from cadelac.io.payload_context import STANDARDISATION_KEY
+from cadelac.io.payload_context import STANDARDISATION_KEY, PayloadStandardisation
 from cadelac.io.rundir import TRAIN_RESULTS_FILE, RunDir, diff_configs, is_untrained
 from cadelac.procs import terminate_as_interrupt
 from cadelac.training.config import TrainConfig
@@ -349,6 +349,57 @@ def train(
         return _train(data_path, run, config, resume=resume, callbacks=callbacks)
 
 
+# The encoder's sizes a run given ``encoder_from`` must share with its source.
+ENCODER_KEYS = ("nq", "nz", "n_history", "lstm_hidden", "lstm_layers")
+
+
+@dataclass(frozen=True)
+class EncoderSource:
+    """The trained encoder ``encoder_from`` names: its weights and what its context means."""
+
+    path: Path
+    state: dict[str, Tensor]
+    best_epoch: int
+    standardisation: PayloadStandardisation | None  # the taught entries' meaning, if taught
+
+
+def encoder_source(config: TrainConfig, robot: str, world: str) -> EncoderSource:
+    """Load and check ``config.encoder_from``'s best encoder against this run's model, robot
+    and world.
+
+    Raises:
+        RunDirError: not a run directory, or no readable best checkpoint.
+        ConfigError: other encoder sizes, another robot or another world.
+    """
+    path = Path(config.encoder_from).expanduser()
+    rd = RunDir.open(path)
+    state = rd.load_checkpoint("best")  # weights_only=True inside
+    source = ContextualDeLaN.from_payload(state[MODEL_KEY])
+    theirs, ours = source.config.to_dict(), config.model.to_dict()
+    differ = [k for k in ENCODER_KEYS if theirs[k] != ours[k]]
+    if differ:
+        detail = ", ".join(f"model.{k} {theirs[k]} there, {ours[k]} here" for k in differ)
+        raise ConfigError(f"encoder_from {path}: its encoder does not fit this model ({detail})")
+    extra = rd.meta().get("extra")
+    extra = extra if isinstance(extra, dict) else {}
+    for key, here in (("robot", robot), ("world", world)):
+        there = extra.get(key)
+        if there is not None and there != here:
+            raise ConfigError(
+                f"encoder_from {path} was trained for {key} {there!r}, this data is {here!r}"
+            )
+    try:  # a run taught the payload records what its first context entries stand for
+        standardisation: PayloadStandardisation | None = PayloadStandardisation.from_run(path)
+    except ConfigError:
+        standardisation = None
+    encoder = {
+        k.removeprefix("encoder."): v
+        for k, v in source.state_dict().items()
+        if k.startswith("encoder.")
+    }
+    return EncoderSource(path.resolve(), encoder, int(state["best_epoch"]), standardisation)
+
+
 def _train(
     data_path: str | os.PathLike[str],
     run: str | os.PathLike[str],
@@ -373,6 +424,14 @@ def _train(
     data_attrs = validate_dataset(data_path)
     # before the run directory is touched: a dataset without its sensor noise is refused here
     accel_var, aug_var = _accel_noise_variances(config, data_path, device)
+    # The source encoder is checked before the run directory is touched; a resume's model
+    # comes from its own checkpoint, so it needs the source only for its standardisation.
+    fresh = not resume or is_untrained(run)
+    source = (
+        encoder_source(config, data_attrs.robot, data_attrs.world)
+        if config.encoder_from and fresh
+        else None
+    )
     extra = {
         "dataset": str(Path(data_path).resolve()),
         "dataset_fingerprint": dataset_fingerprint(data_path),
@@ -385,6 +444,8 @@ def _train(
         "val_envs": list(data.val_envs),
         "device": str(device),
     }
+    if source is not None:
+        extra["encoder_from"] = {"run": str(source.path), "best_epoch": source.best_epoch}
     rd, state = _open_run(run, config, resume, extra)
 
     torch.manual_seed(config.seed)
@@ -397,6 +458,10 @@ def _train(
     )
     mean, std = data.train.history_statistics()
     model.fit_normalization(mean, std, data.train.target_rms())
+    if source is not None:  # the source's weights and input normalisation replace the fresh
+        model.encoder.load_state_dict(source.state)
+    if config.freeze_encoder:
+        model.encoder.requires_grad_(False)
     train_set = (
         data.train.subset(config.max_train_windows) if config.max_train_windows else data.train
     )
@@ -404,7 +469,8 @@ def _train(
     model.to(device)
     # fused: one kernel over all parameter tensors instead of a per-tensor loop, a large
     # share of a CPU step of the paper model (bench/bench_train.py times the step).
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=config.lr, fused=True)
     start_epoch, start_batch = 0, 0
     best = (math.inf, 0)
     partial = (0.0, 0)
@@ -464,7 +530,8 @@ def _train(
                 lead = _draw_lead(config, epoch, b, rows)
                 batch = augment(train_set.batch(rows, measured, lead, measured_state), noise_gen)
                 opt.zero_grad(set_to_none=True)
-                z = model.encode(batch.history)
+                with torch.set_grad_enabled(not config.freeze_encoder):
+                    z = model.encode(batch.history)
                 terms = loss_fn.terms(
                     model.delan,
                     batch.q,
@@ -562,7 +629,7 @@ def _train(
                 raise KeyboardInterrupt(
                     f"interrupted after epoch {epoch + 1}; checkpoint saved, continue with --resume"
                 )
-    return _finish(rd, model, data, val_set, config, device, rates)
+    return _finish(rd, model, data, val_set, config, device, rates, source)
 
 
 def _draw_lead(config: TrainConfig, epoch: int, batch: int, rows: Tensor) -> Tensor | None:
@@ -674,6 +741,7 @@ def _finish(
     config: TrainConfig,
     device: torch.device,
     rates: list[float],
+    source: EncoderSource | None = None,
 ) -> TrainResult:
     state = rd.load_checkpoint("best", map_location=str(device))
     model.load_state_dict(ContextualDeLaN.from_payload(state[MODEL_KEY]).state_dict())
@@ -697,11 +765,27 @@ def _finish(
     if val_set.context_target is not None:  # how well the encoder learned the payload
         result.extra["val_context_rmse"] = context_rmse(model, val_set, config.val_batch_size)
         result.extra["val_context_rmse_mean_guess"] = context_mean_guess_rmse(val_set)
-    if data.context_standardisation is not None:  # what the taught entries stand for
-        result.extra[STANDARDISATION_KEY] = data.context_standardisation.to_json_dict()
+    standardisation = data.context_standardisation
+    if standardisation is None and config.encoder_from:  # a taught encoder's, carried over
+        standardisation = _source_standardisation(config, source)
+    if standardisation is not None:  # what the taught entries stand for
+        result.extra[STANDARDISATION_KEY] = standardisation.to_json_dict()
     rd.write_json(RESULTS_FILE, result.to_json())
     plot_loss_curve(metrics, rd.path / LOSS_CURVE_FILE)
     return result
+
+
+def _source_standardisation(
+    config: TrainConfig, source: EncoderSource | None
+) -> PayloadStandardisation | None:
+    """The payload standardisation of ``encoder_from``'s run (None where it was not taught);
+    a resumed run reads it from the source again, and a source gone since is none."""
+    if source is not None:
+        return source.standardisation
+    try:
+        return PayloadStandardisation.from_run(Path(config.encoder_from).expanduser())
+    except (ConfigError, RunDirError):
+        return None
 
 
 def plot_loss_curve(metrics: list[dict[str, str]], path: Path) -> None:

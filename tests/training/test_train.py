@@ -897,3 +897,91 @@ def test_a_checkpoint_from_before_context_supervision_resumes_exactly(
     # the interrupted epoch's logged terms are the uninterrupted run's: the old partial sums
     # are read into the paper's terms and the new one starts at 0
     _assert_same_metrics(tmp_path / "full", tmp_path / "cut")
+
+
+# --------------------------------------------------------------------------- encoder_from
+
+
+def _encoder(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in state.items() if k.startswith("encoder.")}
+
+
+def _delan(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in state.items() if k.startswith("delan.")}
+
+
+@pytest.fixture(scope="module")
+def taught_source(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run whose encoder was taught the payload: the first stage of a two-stage schedule."""
+    run = tmp_path_factory.mktemp("source") / "taught"
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=3, context_supervision=10.0)
+    train(dataset, run, cfg)
+    return run
+
+
+def test_a_frozen_encoder_is_its_sources_and_only_the_delan_trains(
+    dataset: Path, taught_source: Path, tmp_path: Path
+) -> None:
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=3, encoder_from=str(taught_source))
+    result = train(dataset, tmp_path / "stage2", dataclasses.replace(cfg, freeze_encoder=True))
+    source = _weights(taught_source, "best")
+    for which in ("last", "best"):
+        stage2 = _weights(tmp_path / "stage2", which)
+        # the encoder, its input normalisation included, is the source's best, bit for bit
+        assert _same(_encoder(stage2), _encoder(source))
+        assert not _same(_delan(stage2), _delan(source))  # a fresh DeLaN, trained
+    rows = list(csv.DictReader((tmp_path / "stage2" / "metrics.csv").open()))
+    assert float(rows[-1]["train_fit"]) < float(rows[0]["train_fit"])
+    # the taught entries keep their meaning: the source's standardisation travels with them
+    assert PayloadStandardisation.from_run(tmp_path / "stage2") == PayloadStandardisation.from_run(
+        taught_source
+    )
+    assert "val_context_rmse" not in result.extra  # this run taught nothing
+    meta = json.loads((tmp_path / "stage2" / "meta.json").read_text())
+    assert meta["extra"]["encoder_from"]["run"] == str(taught_source.resolve())
+    # without freezing, the source is a warm start: the encoder trains on from it
+    warm = train(dataset, tmp_path / "warm", cfg)
+    assert warm.best_epoch >= 1
+    assert not _same(_encoder(_weights(tmp_path / "warm")), _encoder(source))
+    tiny_step = dataclasses.replace(cfg, epochs=1, lr=1e-9)
+    train(dataset, tmp_path / "warm_tiny", tiny_step)
+    fresh_tiny = dataclasses.replace(tiny_step, encoder_from="")
+    train(dataset, tmp_path / "fresh_tiny", fresh_tiny)
+    for name, near in (("warm_tiny", True), ("fresh_tiny", False)):
+        enc = _encoder(_weights(tmp_path / name))
+        gap = max(float((enc[k] - source[k]).abs().max()) for k in enc)
+        assert (gap < 1e-5) == near, (name, gap)
+
+
+def test_a_frozen_encoder_run_resumes_exactly(
+    dataset: Path, taught_source: Path, tmp_path: Path
+) -> None:
+    cfg = _cfg(
+        model=SUPERVISED_TINY, epochs=2, encoder_from=str(taught_source), freeze_encoder=True
+    )
+    train(dataset, tmp_path / "full", cfg)
+    train(dataset, tmp_path / "part", dataclasses.replace(cfg, epochs=1))
+    train(dataset, tmp_path / "part", cfg, resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "part"))
+    _assert_same_metrics(tmp_path / "full", tmp_path / "part")
+
+
+def test_encoder_from_refuses_what_does_not_fit(
+    dataset: Path, taught_source: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError, match="encoder_from"):
+        _cfg(freeze_encoder=True)
+    with pytest.raises(ConfigError, match="freeze_encoder"):
+        _cfg(
+            model=SUPERVISED_TINY,
+            encoder_from=str(taught_source),
+            freeze_encoder=True,
+            context_supervision=1.0,
+        )
+    other = dict(SUPERVISED_TINY, lstm_hidden=6)
+    with pytest.raises(ConfigError, match="lstm_hidden"):
+        train(dataset, tmp_path / "sizes", _cfg(model=other, encoder_from=str(taught_source)))
+    assert not (tmp_path / "sizes").exists()  # refused before the run directory is made
+    with pytest.raises(RunDirError):
+        train(dataset, tmp_path / "none", _cfg(model=SUPERVISED_TINY, encoder_from=str(tmp_path)))
+    assert not (tmp_path / "none").exists()
