@@ -56,7 +56,9 @@ with the taught entries given the true payload where the run was taught it
 (``context_supervision``). A share near the jointly trained run's says the encoder's actual
 estimate (its error correlated with the state and the residual, which ``--z-noise``'s
 independent offsets are not) is where the inertia is lost; a share near the oracle's says the
-joint optimisation is.
+joint optimisation is. ``--z-entries K`` keeps only the first ``K`` entries of that context (the
+others zero, in training and in the measurement): with ``K = 4`` of a taught run, the DeLaN sees
+the encoder's payload estimate and not its free entries.
 
 ``--forward`` fits the forward dynamics instead of the residual torque:
 ``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
@@ -141,15 +143,35 @@ def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tenso
     return torch.from_numpy(((descriptor - mean) / std).astype(np.float32))
 
 
-def encoder_z(model: ContextualDeLaN, ws: WindowSet, batch: int = 8192) -> Tensor:
+def encoder_z(
+    model: ContextualDeLaN, ws: WindowSet, entries: int | None = None, batch: int = 8192
+) -> Tensor:
     """The frozen encoder's context (N, nz) at every row of ``ws``, from the clean history
-    ending before it; rows without a full history (never a target) stay zero."""
+    ending before it, with the entries from ``entries`` on zero (all kept by default); rows
+    without a full history (never a target) stay zero."""
     z = torch.zeros(ws.features.shape[0], model.config.nz)
     with torch.no_grad():
         for a in range(0, len(ws), batch):
             rows = ws.targets[a : a + batch]
             z[rows] = model.encode(ws.batch(rows).history)
+    if entries is not None:
+        z[:, entries:] = 0.0
     return z
+
+
+class _FirstEntries:
+    """A trained model whose context keeps its first ``entries`` entries, the others zero
+    (all kept for None), for :func:`~cadelac.evaluate.inertia.measure_inertia`."""
+
+    def __init__(self, model: ContextualDeLaN, entries: int | None) -> None:
+        self.model, self.entries = model, entries
+        self.config, self.delan = model.config, model.delan
+
+    def encode(self, history: Tensor) -> Tensor:
+        z = self.model.encode(history)
+        if self.entries is not None:
+            z = torch.cat([z[:, : self.entries], torch.zeros_like(z[:, self.entries :])], 1)
+        return z
 
 
 def rows_delta_h(nominal: NominalModel, q: np.ndarray, descriptor: np.ndarray) -> Tensor:
@@ -234,6 +256,13 @@ def main() -> None:
         help="train on this jointly trained run's frozen encoder's context instead of the truth "
         "(the DeLaN gets the run's context size); measured through the same encoder",
     )
+    ap.add_argument(
+        "--z-entries",
+        type=int,
+        metavar="K",
+        help="with --z-from: keep the first K context entries, the others zero (training and "
+        "measurement)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -248,6 +277,8 @@ def main() -> None:
     z_noise = None if args.z_noise is None else torch.tensor(args.z_noise)
     if args.z_from is not None and (args.z_noise is not None or args.supervised):
         ap.error("--z-from trains on the run's context: not with --z-noise or --supervised")
+    if args.z_entries is not None and (args.z_from is None or args.z_entries < 1):
+        ap.error("--z-entries K needs --z-from and K >= 1")
     if args.z_from is not None and args.run is not None and args.run != args.z_from:
         ap.error("--z-from compares with its own run; leave --run out")
     if args.forward and (args.supervised or not args.no_noise):
@@ -265,6 +296,8 @@ def main() -> None:
         args.run = args.z_from
         state = RunDir.open(args.z_from).load_checkpoint("best")  # weights_only=True inside
         source = ContextualDeLaN.from_payload(state[MODEL_KEY]).eval()
+        if args.z_entries is not None and args.z_entries > source.config.nz:
+            ap.error(f"--z-entries {args.z_entries}: {args.z_from} has {source.config.nz}")
     mc = ModelConfig(
         nq=spec.nq,
         nz=4 if source is None else source.config.nz,
@@ -276,7 +309,7 @@ def main() -> None:
     nominal = NominalModel.for_world(spec, world)
     if source is not None:  # before --accel swaps the rows: the run's encoder read these
         t_enc = time.perf_counter()
-        z_train, z_val = (encoder_z(source, ws) for ws in (data.train, data.val))
+        z_train, z_val = (encoder_z(source, ws, args.z_entries) for ws in (data.train, data.val))
         console.print(
             f"context from {args.z_from}'s encoder on {len(data.train) + len(data.val)} windows "
             f"({time.perf_counter() - t_enc:.0f} s)"
@@ -430,7 +463,7 @@ def main() -> None:
     else:  # the run's encoder with this DeLaN, measured as bench_inertia.py does
         combined = copy.deepcopy(source)
         combined.delan.load_state_dict(delan.state_dict())
-        combined = combined.to(torch.float64)
+        combined = _FirstEntries(combined.to(torch.float64), args.z_entries)
         oracle = measure_inertia(combined, args.probe, samples=args.samples).overall
         try:  # a run taught the payload (context_supervision) records its standardisation
             standard = PayloadStandardisation.from_run(args.z_from)
@@ -499,6 +532,7 @@ def main() -> None:
             "accel_noise_correction": args.accel_noise_correction,
             "z_noise": args.z_noise,
             "z_from": args.z_from,
+            "z_entries": args.z_entries,
             "taught": None if taught is None else taught.to_json_dict(),
             "best_epoch": best_epoch,
             "best_val_fit": best,

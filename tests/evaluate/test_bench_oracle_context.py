@@ -198,13 +198,21 @@ def test_encoder_z_is_the_runs_context_of_each_rows_history(data: Path, taught_r
     others = torch.ones(ws.features.shape[0], dtype=torch.bool)
     others[ws.targets] = False
     assert others.any() and bool((z[others] == 0).all())
+    first = _script().encoder_z(model, ws, entries=4)  # the taught entries only
+    torch.testing.assert_close(first[:, :4], z[:, :4])
+    assert bool((first[:, 4:] == 0).all()) and bool((z[ws.targets, 4:] != 0).any())
 
 
+@pytest.mark.parametrize("entries", [[], ["--z-entries", "4"]])
 def test_z_from_runs_end_to_end(
-    data: Path, taught_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    data: Path,
+    taught_run: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    entries: list[str],
 ) -> None:
     out = tmp_path / "zfrom.json"
-    argv = [str(SCRIPT), "--data", str(data), "--probe", str(data), "--epochs", "2"]
+    argv = [str(SCRIPT), "--data", str(data), "--probe", str(data), "--epochs", "2", *entries]
     argv += ["--z-from", str(taught_run), "--samples", "20", "--json", str(out)]
     monkeypatch.setattr(sys, "argv", argv)
     _script().main()
@@ -213,15 +221,19 @@ def test_z_from_runs_end_to_end(
         shares = result[key]["share_median"]
         assert len(shares) == 7 and all(s is not None and np.isfinite(s) for s in shares)
     assert result["z_from"] == str(taught_run) and result["run"] == str(taught_run)
+    assert result["z_entries"] == (4 if entries else None)
     # the fresh DeLaN is not the run's own: its share differs from the jointly trained one
     assert result["oracle"]["share_median"] != result["joint"]["share_median"]
 
 
-def test_z_from_refuses_z_noise(
-    data: Path, taught_run: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize(
+    "bad", [["--z-noise", "0.1", "0.1", "0.1", "0.1"], ["--z-entries", "11"], ["--z-entries", "0"]]
+)
+def test_z_from_refuses_what_does_not_fit(
+    data: Path, taught_run: Path, monkeypatch: pytest.MonkeyPatch, bad: list[str]
 ) -> None:
     argv = [str(SCRIPT), "--data", str(data), "--probe", str(data), "--z-from", str(taught_run)]
-    monkeypatch.setattr(sys, "argv", [*argv, "--z-noise", "0.1", "0.1", "0.1", "0.1"])
+    monkeypatch.setattr(sys, "argv", [*argv, *bad])
     with pytest.raises(SystemExit) as err:
         _script().main()
     assert err.value.code == 2
