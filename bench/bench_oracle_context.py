@@ -58,7 +58,9 @@ estimate (its error correlated with the state and the residual, which ``--z-nois
 independent offsets are not) is where the inertia is lost; a share near the oracle's says the
 joint optimisation is. ``--z-entries K`` keeps only the first ``K`` entries of that context (the
 others zero, in training and in the measurement): with ``K = 4`` of a taught run, the DeLaN sees
-the encoder's payload estimate and not its free entries.
+the encoder's payload estimate and not its free entries. ``--z-episode-mean`` trains on each
+episode's mean of that context instead of each window's (not causal, a diagnosis: it removes the
+context's variation along the motion and keeps its error per episode, as ``--z-noise`` has it).
 
 ``--forward`` fits the forward dynamics instead of the residual torque:
 ``qdd^ = (H_nom + H~)^{-1} (tau - (C qd + g)_nom - c~ - g~ - d~)`` against the measured
@@ -157,6 +159,17 @@ def encoder_z(
     if entries is not None:
         z[:, entries:] = 0.0
     return z
+
+
+def episode_mean(z: Tensor, ws: WindowSet) -> Tensor:
+    """Each target row's context replaced by its episode's mean over the target rows."""
+    rows = ws.targets
+    episode = torch.unique(ws.starts[rows], return_inverse=True)[1]
+    sums = torch.zeros(int(episode.max()) + 1, z.shape[1]).index_add_(0, episode, z[rows])
+    counts = torch.bincount(episode).unsqueeze(1).to(z.dtype)
+    out = z.clone()
+    out[rows] = (sums / counts)[episode]
+    return out
 
 
 class _FirstEntries:
@@ -263,6 +276,12 @@ def main() -> None:
         help="with --z-from: keep the first K context entries, the others zero (training and "
         "measurement)",
     )
+    ap.add_argument(
+        "--z-episode-mean",
+        action="store_true",
+        help="with --z-from: train on each episode's mean context, not each window's "
+        "(a diagnosis; the measurement stays per window)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples", type=int, default=200, help="probe states per environment")
@@ -277,6 +296,8 @@ def main() -> None:
     z_noise = None if args.z_noise is None else torch.tensor(args.z_noise)
     if args.z_from is not None and (args.z_noise is not None or args.supervised):
         ap.error("--z-from trains on the run's context: not with --z-noise or --supervised")
+    if args.z_episode_mean and args.z_from is None:
+        ap.error("--z-episode-mean averages --z-from's context; give --z-from")
     if args.z_entries is not None and (args.z_from is None or args.z_entries < 1):
         ap.error("--z-entries K needs --z-from and K >= 1")
     if args.z_from is not None and args.run is not None and args.run != args.z_from:
@@ -310,6 +331,8 @@ def main() -> None:
     if source is not None:  # before --accel swaps the rows: the run's encoder read these
         t_enc = time.perf_counter()
         z_train, z_val = (encoder_z(source, ws, args.z_entries) for ws in (data.train, data.val))
+        if args.z_episode_mean:
+            z_train, z_val = episode_mean(z_train, data.train), episode_mean(z_val, data.val)
         console.print(
             f"context from {args.z_from}'s encoder on {len(data.train) + len(data.val)} windows "
             f"({time.perf_counter() - t_enc:.0f} s)"
@@ -533,6 +556,7 @@ def main() -> None:
             "z_noise": args.z_noise,
             "z_from": args.z_from,
             "z_entries": args.z_entries,
+            "z_episode_mean": args.z_episode_mean,
             "taught": None if taught is None else taught.to_json_dict(),
             "best_epoch": best_epoch,
             "best_val_fit": best,

@@ -198,12 +198,16 @@ def test_encoder_z_is_the_runs_context_of_each_rows_history(data: Path, taught_r
     others = torch.ones(ws.features.shape[0], dtype=torch.bool)
     others[ws.targets] = False
     assert others.any() and bool((z[others] == 0).all())
+    mean = _script().episode_mean(z, ws)  # one context per episode, its rows' mean
+    for start in torch.unique(ws.starts[ws.targets]).tolist():
+        rows = ws.targets[ws.starts[ws.targets] == start]
+        torch.testing.assert_close(mean[rows], z[rows].mean(0).expand(rows.numel(), -1))
     first = _script().encoder_z(model, ws, entries=4)  # the taught entries only
     torch.testing.assert_close(first[:, :4], z[:, :4])
     assert bool((first[:, 4:] == 0).all()) and bool((z[ws.targets, 4:] != 0).any())
 
 
-@pytest.mark.parametrize("entries", [[], ["--z-entries", "4"]])
+@pytest.mark.parametrize("entries", [[], ["--z-entries", "4", "--z-episode-mean"]])
 def test_z_from_runs_end_to_end(
     data: Path,
     taught_run: Path,
