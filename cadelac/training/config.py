@@ -137,6 +137,18 @@ class TrainConfig:
             1–3's share falls back towards the free context's once the term is gone, the
             wrist's and joint 4's less so, and the fit, chirp and the share trade as at a
             constant κ; no setting met the inertia goal.
+        detach_context: the fit's gradient stops at the context: the encoder learns from
+            :attr:`context_supervision` alone, a pure estimator of the payload from its history
+            (as RMA's adaptation module is trained, Kumar et al., 2021), and the residual DeLaN
+            fits the torques on its estimate. False (the paper: the fit trains the encoder) by
+            default. Why: a context the fit also trains carries the latest residual; measured
+            on 1000 payloads, the taught entries of a jointly trained run move with the current
+            acceleration of joints 2 and 4 (correlation -0.16 and 0.19 within an episode), and a
+            fresh DeLaN fitted on that context keeps as little of those joints' inertia as the
+            jointly trained one (README, "Teaching the encoder the payload"). Needs
+            ``context_supervision > 0`` and ``model.nz`` = 4 (untaught entries would learn
+            nothing); with ``context_supervision_epochs`` the encoder stops learning after them
+            and the DeLaN trains on (a two-stage schedule in one run).
         accel_noise_correction: subtract from the fit the share the acceleration's noise is
             expected to add (:func:`cadelac.training.objective.accel_noise_correction`), in
             training and validation. The dataset's ``qdd`` is the forward difference of the
@@ -190,6 +202,7 @@ class TrainConfig:
     accel_pairing: str = "sample"
     context_supervision: float = bounded(0.0, ge=0.0, le=1e6)
     context_supervision_epochs: int = bounded(0, ge=0, le=MAX_EPOCHS)
+    detach_context: bool = False
     accel_noise_correction: bool = False
     accel_noise_var: tuple[float, ...] = bounded((), ge=0.0, le=1e6)
     encoder_from: str = ""
@@ -213,6 +226,14 @@ class TrainConfig:
             raise ConfigError(
                 "context_supervision_epochs limits the context supervision to the first epochs; "
                 "set context_supervision > 0 with it"
+            )
+        if self.detach_context and (
+            self.context_supervision == 0.0 or self.model.nz != PAYLOAD_CONTEXT_DIM
+        ):
+            raise ConfigError(
+                "detach_context trains the encoder by the context supervision alone: it needs "
+                f"context_supervision > 0 and model.nz = {PAYLOAD_CONTEXT_DIM} (got "
+                f"{self.context_supervision} and {self.model.nz})"
             )
         if self.compile not in COMPILE_MODES:
             raise ConfigError(f"compile must be one of {COMPILE_MODES}, got {self.compile!r}")

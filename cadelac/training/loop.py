@@ -537,7 +537,7 @@ def _train(
                     batch.q,
                     batch.qd,
                     batch.qdd,
-                    z,
+                    z.detach() if config.detach_context else z,
                     batch.tau_res,
                     model.tau_res_scale,
                     inertia_scale,

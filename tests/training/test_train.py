@@ -29,7 +29,7 @@ from cadelac.robot import NominalModel, Payload, get_robot
 from cadelac.training import NoiseConfig, TrainingDivergedError, resolve_config, train
 from cadelac.training import objective as objective_module
 from cadelac.training.data import WindowSet, load_training_data
-from cadelac.training.loop import context_mean_guess_rmse
+from cadelac.training.loop import context_mean_guess_rmse, context_rmse
 from cadelac.training.noise import NoiseAugmenter
 
 TINY: dict[str, Any] = {
@@ -717,8 +717,6 @@ def test_the_context_supervision_term_is_the_weighted_squared_error_of_the_first
 
 
 def test_context_supervision_teaches_the_encoder_the_payload(dataset: Path, tmp_path: Path) -> None:
-    from cadelac.training.loop import context_rmse
-
     cfg = _cfg(model=SUPERVISED_TINY, epochs=30, noise={"enabled": False})
     train(dataset, tmp_path / "free", cfg)
     result = train(dataset, tmp_path / "taught", dataclasses.replace(cfg, context_supervision=10.0))
@@ -985,3 +983,38 @@ def test_encoder_from_refuses_what_does_not_fit(
     with pytest.raises(RunDirError):
         train(dataset, tmp_path / "none", _cfg(model=SUPERVISED_TINY, encoder_from=str(tmp_path)))
     assert not (tmp_path / "none").exists()
+
+
+def test_a_detached_context_is_trained_by_the_supervision_alone(
+    dataset: Path, tmp_path: Path
+) -> None:
+    """With ``detach_context`` nothing of the fit reaches the encoder: a term that acts on the
+    DeLaN only (the inertia prior) leaves the encoder bit for bit as it was, and changes it
+    without the detach."""
+    base = _cfg(model=SUPERVISED_TINY, epochs=2, context_supervision=1.0)
+    for detach in (True, False):
+        cfg = dataclasses.replace(base, detach_context=detach)
+        for prior in (0.0, 1.0):
+            train(
+                dataset,
+                tmp_path / f"{detach}_{prior}",
+                dataclasses.replace(cfg, inertia_penalty=prior),
+            )
+        a, b = (_weights(tmp_path / f"{detach}_{p}") for p in (0.0, 1.0))
+        assert _same(_encoder(a), _encoder(b)) == detach
+        assert not _same(_delan(a), _delan(b))
+    # and the supervision alone teaches it the payload (as the joint term does in
+    # test_context_supervision_teaches_the_encoder_the_payload)
+    cfg = _cfg(model=SUPERVISED_TINY, epochs=30, noise={"enabled": False})
+    cfg = dataclasses.replace(cfg, context_supervision=10.0, detach_context=True)
+    train(dataset, tmp_path / "pure", cfg)
+    data = load_training_data(dataset, nq=7, n_history=5, payload_context=True)
+    taught = context_rmse(load_model(tmp_path / "pure", "last"), data.train, 4096)
+    assert np.mean(taught) < 0.4, taught
+
+
+def test_detach_context_needs_four_taught_entries() -> None:
+    with pytest.raises(ConfigError, match="detach_context"):
+        _cfg(model=SUPERVISED_TINY, detach_context=True)
+    with pytest.raises(ConfigError, match="detach_context"):
+        _cfg(detach_context=True, context_supervision=1.0, model={**SUPERVISED_TINY, "nz": 6})
