@@ -18,6 +18,7 @@ from cadelac.io.payload_context import PAYLOAD_CONTEXT_DIM
 from cadelac.training.objective import COMPILE_MODES
 
 ACCEL_PAIRINGS: tuple[str, ...] = ("sample", "midpoint")
+FROZEN_CONTEXTS: tuple[str, ...] = ("window", "episode")
 """The states the forward-difference acceleration can be fitted at
 (:attr:`TrainConfig.accel_pairing`)."""
 
@@ -180,6 +181,17 @@ class TrainConfig:
             "Teaching the encoder the payload"). False by default. Needs
             :attr:`encoder_from`; refused with ``context_supervision`` (nothing would reach
             the encoder).
+        frozen_context: with :attr:`freeze_encoder`, the context the DeLaN is fitted on:
+            ``"window"`` (the default) each window's own, as online; ``"episode"`` the mean
+            of the frozen encoder's context over the training episode the window belongs to
+            (from the clean histories, computed once). Validation always uses each window's
+            own. Why: the encoder's estimate moves along the motion with the acceleration it
+            reads from its history (correlation 0.18 with joint 4's within an episode on 1000
+            payloads), and a DeLaN fitted on that moving context explains part of the inertial
+            torque through it instead of through ``H~`` (README, "Teaching the encoder the
+            payload"); the episode's mean keeps the estimate's error per payload but not its
+            motion. Like the payload labels of ``context_supervision``, it is privileged
+            information of the training data only.
         compile: ``torch.compile`` the loss after the encoder: ``"on"``, ``"off"`` or
             ``"auto"`` (on for runs of at least
             :data:`~cadelac.training.objective.AUTO_COMPILE_MIN_STEPS` full batches, where
@@ -207,6 +219,7 @@ class TrainConfig:
     accel_noise_var: tuple[float, ...] = bounded((), ge=0.0, le=1e6)
     encoder_from: str = ""
     freeze_encoder: bool = False
+    frozen_context: str = "window"
     compile: str = "auto"
 
     def __post_init__(self) -> None:
@@ -256,6 +269,15 @@ class TrainConfig:
             raise ConfigError(
                 "context_supervision teaches the encoder, which freeze_encoder keeps fixed; "
                 "set context_supervision: 0 (the taught entries come from encoder_from's run)"
+            )
+        if self.frozen_context not in FROZEN_CONTEXTS:
+            raise ConfigError(
+                f"frozen_context must be one of {FROZEN_CONTEXTS}, got {self.frozen_context!r}"
+            )
+        if self.frozen_context != "window" and not self.freeze_encoder:
+            raise ConfigError(
+                "frozen_context averages a frozen encoder's context; set freeze_encoder: true "
+                "(and encoder_from) with it"
             )
         self.noise.check_joints(self.model.nq)
 

@@ -207,6 +207,26 @@ def context_rmse(model: ContextualDeLaN, windows: WindowSet, batch_size: int) ->
     return [float(x) for x in (sq / max(len(windows), 1)).sqrt().cpu()]
 
 
+@torch.no_grad()
+def episode_contexts(model: ContextualDeLaN, windows: WindowSet, batch_size: int) -> Tensor:
+    """Per row (N, nz): the mean of the encoder's context over the target rows of the row's
+    episode, from the clean histories (zero on rows of no episode with a target)."""
+    model.eval()
+    rows = windows.targets
+    episode = torch.unique(windows.starts.index_select(0, rows), return_inverse=True)[1]
+    n_episodes = int(episode.max()) + 1 if rows.numel() else 0
+    nz = model.config.nz
+    sums = torch.zeros(n_episodes, nz, dtype=torch.float64, device=rows.device)
+    for a in range(0, rows.numel(), batch_size):
+        z = model.encode(windows.batch(rows[a : a + batch_size]).history).double()
+        sums.index_add_(0, episode[a : a + batch_size], z)
+    counts = torch.bincount(episode, minlength=n_episodes).unsqueeze(1).double()
+    out = torch.zeros(windows.features.shape[0], nz, device=rows.device)
+    out[rows] = (sums / counts.clamp(min=1)).float().index_select(0, episode)
+    model.train()
+    return out
+
+
 def supervision_weight(config: TrainConfig, epoch: int) -> float:
     """The context supervision's weight ``κ`` in (0-based) ``epoch``:
     :attr:`~TrainConfig.context_supervision` in the first
@@ -490,6 +510,13 @@ def _train(
                 int(state["partial_term_batches"]),
             )
         last_row = state.get("metrics_row")
+    # The frozen encoder's context per training episode, where the DeLaN is fitted on it
+    # (after a resume's checkpoint is loaded: its encoder is the source's).
+    contexts = (
+        episode_contexts(model, train_set, config.val_batch_size)
+        if config.frozen_context == "episode"
+        else None
+    )
 
     augment = NoiseAugmenter(config.noise, device, torch.float32)
     n, B = len(train_set), config.batch_size
@@ -530,8 +557,11 @@ def _train(
                 lead = _draw_lead(config, epoch, b, rows)
                 batch = augment(train_set.batch(rows, measured, lead, measured_state), noise_gen)
                 opt.zero_grad(set_to_none=True)
-                with torch.set_grad_enabled(not config.freeze_encoder):
-                    z = model.encode(batch.history)
+                if contexts is not None:
+                    z = contexts.index_select(0, rows)
+                else:
+                    with torch.set_grad_enabled(not config.freeze_encoder):
+                        z = model.encode(batch.history)
                 terms = loss_fn.terms(
                     model.delan,
                     batch.q,

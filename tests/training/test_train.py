@@ -1018,3 +1018,48 @@ def test_detach_context_needs_four_taught_entries() -> None:
         _cfg(model=SUPERVISED_TINY, detach_context=True)
     with pytest.raises(ConfigError, match="detach_context"):
         _cfg(detach_context=True, context_supervision=1.0, model={**SUPERVISED_TINY, "nz": 6})
+
+
+def test_episode_contexts_are_each_episodes_mean_of_the_encoders(
+    dataset: Path, taught_source: Path
+) -> None:
+    from cadelac.training.loop import episode_contexts
+
+    model = load_model(taught_source, "best")
+    ws = load_training_data(dataset, nq=7, n_history=5).train
+    out = episode_contexts(model, ws, batch_size=37)  # batches across episodes
+    with torch.no_grad():
+        z = model.encode(ws.batch(ws.targets).history)
+    starts = ws.starts[ws.targets]
+    assert torch.unique(starts).numel() == 6  # 3 training payloads x 2 trajectories
+    for start in torch.unique(starts):
+        sel = starts == start
+        rows = ws.targets[sel]
+        torch.testing.assert_close(out[rows], z[sel].mean(0).expand(rows.numel(), -1))
+    assert float(z.std(0).max()) > 0  # the per-window context does move
+
+
+def test_a_frozen_episode_context_run_resumes_exactly_and_keeps_the_encoder(
+    dataset: Path, taught_source: Path, tmp_path: Path
+) -> None:
+    cfg = _cfg(
+        model=SUPERVISED_TINY,
+        epochs=2,
+        encoder_from=str(taught_source),
+        freeze_encoder=True,
+        frozen_context="episode",
+    )
+    train(dataset, tmp_path / "full", cfg)
+    train(dataset, tmp_path / "part", dataclasses.replace(cfg, epochs=1))
+    train(dataset, tmp_path / "part", cfg, resume=True)
+    assert _same(_weights(tmp_path / "full"), _weights(tmp_path / "part"))
+    _assert_same_metrics(tmp_path / "full", tmp_path / "part")
+    assert _same(_encoder(_weights(tmp_path / "full")), _encoder(_weights(taught_source, "best")))
+    # the episode's mean is another fit than each window's own context
+    window = dataclasses.replace(cfg, frozen_context="window")
+    train(dataset, tmp_path / "window", window)
+    assert not _same(_delan(_weights(tmp_path / "full")), _delan(_weights(tmp_path / "window")))
+    with pytest.raises(ConfigError, match="freeze_encoder"):
+        _cfg(frozen_context="episode")
+    with pytest.raises(ConfigError, match="frozen_context"):
+        dataclasses.replace(cfg, frozen_context="trajectory")
