@@ -175,10 +175,11 @@ class TrainConfig:
             residual DeLaN fitted on it; without, a warm start of the encoder.
         freeze_encoder: keep the encoder from :attr:`encoder_from` fixed and train only the
             residual DeLaN (Adam over its parameters; the context is computed without a
-            graph). Why it exists: jointly trained, the encoder and the DeLaN share what the
-            residual torque asks of them, and the learned inertia is where the DeLaN lets the
-            context carry it instead (``bench/bench_oracle_context.py --z-from``; README,
-            "Teaching the encoder the payload"). False by default. Needs
+            graph). Why it exists: to tell what the encoder's context costs from what training
+            both at once does, and to fit a residual on a context learned apart. Measured on
+            1000 payloads, a fresh DeLaN fitted on a jointly trained run's frozen context keeps
+            about the share of the payload's inertia that run keeps (README, "Teaching the
+            encoder the payload"). False by default. Needs
             :attr:`encoder_from`; refused with ``context_supervision`` (nothing would reach
             the encoder).
         frozen_context: with :attr:`freeze_encoder`, the context the DeLaN is fitted on:
