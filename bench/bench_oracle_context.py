@@ -106,6 +106,7 @@ from cadelac.training.data import (
     load_training_data,
     step_mean_state,
 )
+from cadelac.training.loop import episode_contexts
 from cadelac.training.noise import NoiseAugmenter
 from cadelac.training.objective import objective_terms
 
@@ -146,30 +147,27 @@ def oracle_z(descriptor: np.ndarray, mean: np.ndarray, std: np.ndarray) -> Tenso
 
 
 def encoder_z(
-    model: ContextualDeLaN, ws: WindowSet, entries: int | None = None, batch: int = 8192
+    model: ContextualDeLaN,
+    ws: WindowSet,
+    entries: int | None = None,
+    batch: int = 8192,
+    episodes: bool = False,
 ) -> Tensor:
     """The frozen encoder's context (N, nz) at every row of ``ws``, from the clean history
-    ending before it, with the entries from ``entries`` on zero (all kept by default); rows
-    without a full history (never a target) stay zero."""
-    z = torch.zeros(ws.features.shape[0], model.config.nz)
-    with torch.no_grad():
-        for a in range(0, len(ws), batch):
-            rows = ws.targets[a : a + batch]
-            z[rows] = model.encode(ws.batch(rows).history)
+    ending before it (with ``episodes``, its episode's mean of that, as ``cadelac train --set
+    frozen_context=episode`` fits on), with the entries from ``entries`` on zero (all kept by
+    default); rows without a full history (never a target) stay zero."""
+    if episodes:
+        z = episode_contexts(model, ws, batch)
+    else:
+        z = torch.zeros(ws.features.shape[0], model.config.nz)
+        with torch.no_grad():
+            for a in range(0, len(ws), batch):
+                rows = ws.targets[a : a + batch]
+                z[rows] = model.encode(ws.batch(rows).history)
     if entries is not None:
         z[:, entries:] = 0.0
     return z
-
-
-def episode_mean(z: Tensor, ws: WindowSet) -> Tensor:
-    """Each target row's context replaced by its episode's mean over the target rows."""
-    rows = ws.targets
-    episode = torch.unique(ws.starts[rows], return_inverse=True)[1]
-    sums = torch.zeros(int(episode.max()) + 1, z.shape[1]).index_add_(0, episode, z[rows])
-    counts = torch.bincount(episode).unsqueeze(1).to(z.dtype)
-    out = z.clone()
-    out[rows] = (sums / counts)[episode]
-    return out
 
 
 class _FirstEntries:
@@ -330,9 +328,10 @@ def main() -> None:
     nominal = NominalModel.for_world(spec, world)
     if source is not None:  # before --accel swaps the rows: the run's encoder read these
         t_enc = time.perf_counter()
-        z_train, z_val = (encoder_z(source, ws, args.z_entries) for ws in (data.train, data.val))
-        if args.z_episode_mean:
-            z_train, z_val = episode_mean(z_train, data.train), episode_mean(z_val, data.val)
+        z_train, z_val = (
+            encoder_z(source, ws, args.z_entries, episodes=args.z_episode_mean)
+            for ws in (data.train, data.val)
+        )
         console.print(
             f"context from {args.z_from}'s encoder on {len(data.train) + len(data.val)} windows "
             f"({time.perf_counter() - t_enc:.0f} s)"
@@ -498,8 +497,11 @@ def main() -> None:
             ).overall
     joint = None
     if args.run:
-        state = RunDir.open(args.run).load_checkpoint("best")  # weights_only=True inside
-        run_model = ContextualDeLaN.from_payload(state[MODEL_KEY]).to(torch.float64).eval()
+        if source is not None:  # --z-from's run, loaded above
+            run_model = copy.deepcopy(source).to(torch.float64)
+        else:
+            state = RunDir.open(args.run).load_checkpoint("best")  # weights_only=True inside
+            run_model = ContextualDeLaN.from_payload(state[MODEL_KEY]).to(torch.float64).eval()
         joint = measure_inertia(run_model, args.probe, samples=args.samples).overall
 
     table = Table(title=f"share H~_ii / ΔH_ii (median over {oracle.n_states} probe states)")

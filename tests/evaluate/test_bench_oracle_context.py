@@ -198,7 +198,7 @@ def test_encoder_z_is_the_runs_context_of_each_rows_history(data: Path, taught_r
     others = torch.ones(ws.features.shape[0], dtype=torch.bool)
     others[ws.targets] = False
     assert others.any() and bool((z[others] == 0).all())
-    mean = _script().episode_mean(z, ws)  # one context per episode, its rows' mean
+    mean = _script().encoder_z(model, ws, episodes=True)  # one context per episode, its mean
     for start in torch.unique(ws.starts[ws.targets]).tolist():
         rows = ws.targets[ws.starts[ws.targets] == start]
         torch.testing.assert_close(mean[rows], z[rows].mean(0).expand(rows.numel(), -1))
